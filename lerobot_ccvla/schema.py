@@ -1,0 +1,123 @@
+"""The data contract shared by the robot, the gym env, the teleop, the experts and the policy.
+
+Frames and units (SI: m, rad, N, N·m, s)
+-----------------------------------------
+* Poses are in the robot **base frame** (z up). Orientation is a rotation vector ``r`` *relative to
+  the nominal tool-down orientation*, applied on the base-frame side::
+
+      R_tcp = exp([r]_x) @ R_TOOL_DOWN
+
+  so ``r = 0`` is tool pointing straight down, and small tilts never cross the ±π wrap that
+  absolute Euler angles and rotation vectors have exactly at tool-down.
+* A **wrench** is the force/torque the *environment exerts on the tool*, in the base frame, torque
+  about the TCP, tared, with the tool's own weight removed. Pressing down on a table with 40 N
+  therefore reads ``fz = +40`` (the table pushes up). The action's wrench part (the controller's
+  feed-forward ``F_d``) uses the same sign: "press down with 40 N" is ``wrench.fz = +40``.
+* ``gripper.width`` is the opening between the finger pads in metres (0 … 0.084).
+
+Feature layout
+--------------
+``observation.state`` = ``tcp.{x,y,z,rx,ry,rz}``, ``gripper.width``, ``wrench.{fx..tz}`` (filtered
+current wrench), then ``wrench_history.{k}.{fx..tz}`` for k = 0 (oldest) … h−1, each entry the block
+mean of the 500 Hz wrench over one history period. ``action`` = ``tcp.*`` target pose,
+``gripper.width``, ``wrench.*`` desired contact wrench. Consumers split the state **by name** with
+:func:`split_state`, never by position guesses.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+AXES = ("fx", "fy", "fz", "tx", "ty", "tz")
+POSE_NAMES: tuple[str, ...] = ("tcp.x", "tcp.y", "tcp.z", "tcp.rx", "tcp.ry", "tcp.rz")
+GRIPPER_NAME = "gripper.width"
+WRENCH_NAMES: tuple[str, ...] = tuple(f"wrench.{a}" for a in AXES)
+PROPRIO_NAMES: tuple[str, ...] = (*POSE_NAMES, GRIPPER_NAME, *WRENCH_NAMES)
+ACTION_NAMES: tuple[str, ...] = (*POSE_NAMES, GRIPPER_NAME, *WRENCH_NAMES)
+
+PROPRIO_DIM = len(PROPRIO_NAMES)  # 13
+ACTION_DIM = len(ACTION_NAMES)  # 13
+POSE_SLICE = slice(0, 6)
+GRIPPER_INDEX = 6
+WRENCH_SLICE = slice(7, 13)
+
+# Defaults of the contract (configurable; recorded in the dataset's features / config).
+DEFAULT_FPS = 10
+DEFAULT_HISTORY_LEN = 10
+DEFAULT_HISTORY_PERIOD_S = 0.1
+CONTROL_HZ = 500
+GRIPPER_MAX_WIDTH = 0.084
+
+CAMERA_NAMES = ("front", "wrist")
+IMAGE_KEY_PREFIX = "observation.images."
+STATE_KEY = "observation.state"
+ACTION_KEY = "action"
+
+# Tool-down: tool z along base −z, tool x along base +x (a rotation of π about base x).
+R_TOOL_DOWN = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
+
+
+def wrench_history_names(history_len: int = DEFAULT_HISTORY_LEN) -> tuple[str, ...]:
+    """Names of the flattened wrench history, oldest (k = 0) first, 6 per entry."""
+    if history_len < 1:
+        raise ValueError(f"history_len must be >= 1, got {history_len}")
+    return tuple(f"wrench_history.{k}.{a}" for k in range(history_len) for a in AXES)
+
+
+def state_names(history_len: int = DEFAULT_HISTORY_LEN) -> tuple[str, ...]:
+    """All names of ``observation.state``: 13 proprio entries then ``6·history_len`` history entries."""
+    return (*PROPRIO_NAMES, *wrench_history_names(history_len))
+
+
+def history_len_from_names(names: Sequence[str]) -> int:
+    """Infer h from state names; raises ``ValueError`` naming what is missing."""
+    hist = [n for n in names if n.startswith("wrench_history.")]
+    if not hist or len(hist) % 6:
+        raise ValueError(
+            f"observation.state names hold {len(hist)} 'wrench_history.*' entries; expected 6·h > 0 "
+            f"(names like 'wrench_history.0.fx'). Record the dataset with lerobot_ccvla's schema."
+        )
+    return len(hist) // 6
+
+
+def state_indices(names: Sequence[str], history_len: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Index arrays that pick the 13-D proprio state and the (h·6) history out of a state vector.
+
+    Raises ``ValueError`` listing every missing name, so a user sees what their dataset lacks.
+    """
+    names = list(names)
+    h = history_len_from_names(names) if history_len is None else history_len
+    pos = {n: i for i, n in enumerate(names)}
+    wanted = (*PROPRIO_NAMES, *wrench_history_names(h))
+    missing = [n for n in wanted if n not in pos]
+    if missing:
+        shown = ", ".join(missing[:8]) + (" …" if len(missing) > 8 else "")
+        raise ValueError(
+            f"observation.state is missing {len(missing)} named entries required by CC-VLA: {shown}. "
+            f"Expected the names of lerobot_ccvla.schema.state_names({h})."
+        )
+    proprio = np.array([pos[n] for n in PROPRIO_NAMES], dtype=np.int64)
+    hist = np.array([pos[n] for n in wrench_history_names(h)], dtype=np.int64)
+    return proprio, hist
+
+
+def split_state(state: np.ndarray, names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+    """Split ``(..., D)`` state into ``(..., 13)`` proprio and ``(..., h, 6)`` history, by names."""
+    state = np.asarray(state)
+    if state.shape[-1] != len(names):
+        raise ValueError(f"state has {state.shape[-1]} entries but {len(names)} names were given")
+    proprio_idx, hist_idx = state_indices(names)
+    hist = state[..., hist_idx]
+    return state[..., proprio_idx], hist.reshape(*hist.shape[:-1], -1, 6)
+
+
+def check_wrench(wrench: np.ndarray, what: str = "wrench") -> np.ndarray:
+    """Return ``wrench`` as float (6,) or raise ``ValueError`` on a wrong shape or NaN/Inf."""
+    w = np.asarray(wrench, dtype=float)
+    if w.shape != (6,):
+        raise ValueError(f"{what} must have shape (6,) = (fx, fy, fz, tx, ty, tz); got {w.shape}")
+    if not np.all(np.isfinite(w)):
+        raise ValueError(f"{what} contains NaN/Inf: {w.tolist()}")
+    return w
