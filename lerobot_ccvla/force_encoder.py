@@ -102,7 +102,9 @@ class ForceHistoryEncoder(nn.Module):
         if embed_dim % num_heads != 0:
             raise ValueError(f"embed_dim ({embed_dim}) must be divisible by num_heads ({num_heads})")
         if pos_encoding not in ("learnable", "sinusoidal", "none"):
-            raise ValueError(f"pos_encoding must be 'learnable', 'sinusoidal' or 'none', got {pos_encoding!r}")
+            raise ValueError(
+                f"pos_encoding must be 'learnable', 'sinusoidal' or 'none', got {pos_encoding!r}"
+            )
         self.history_len = history_len
         self.patch_len = patch_len
         self.num_segments = history_len // patch_len

@@ -1,0 +1,234 @@
+"""Configuration of the CC-VLA policy (``--policy.type=ccvla``), built on lerobot's ``PI0Config``.
+
+Two-stage recipe (paper §III-D)::
+
+    # stage I: pi0 fine-tuning, force modules off (state = pose, gripper, current wrench)
+    lerobot-train --policy.type=ccvla --policy.stage=1 --policy.init_from=lerobot/pi0_base ...
+    # stage II: + history encoder, real-time force mapper and the MoE residual (fresh, zero-initialised)
+    lerobot-train --policy.type=ccvla --policy.stage=2 \
+        --policy.init_from=<stage-I run>/checkpoints/last/pretrained_model [--policy.freeze_vlm=true] ...
+
+Baselines and ablations of the paper run through the same code path via ``--policy.variant``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from lerobot.configs import NormalizationMode, PreTrainedConfig
+from lerobot.policies.pi0.configuration_pi0 import PI0Config
+from lerobot.utils.constants import OBS_STATE
+
+from lerobot_ccvla import schema
+from lerobot_ccvla.presets import MODEL_SIZES, PRESETS
+
+# variant -> (uses force modules, uses the history encoder, two-stage, current wrench in the state)
+VARIANTS: dict[str, tuple[bool, bool, bool, bool]] = {
+    "ccvla": (True, True, True, True),  # the paper's model
+    "ccvla_no_history": (True, False, True, True),  # ablation: no historical force encoder
+    "ccvla_single_stage": (True, True, False, True),  # ablation: no multi-stage training
+    "forcevla": (True, False, False, True),  # ForceVLA-like: MoE fed by the current wrench, one stage
+    "pi0_force_state": (False, False, False, True),  # "pi0 wi F": wrench concatenated to the state
+    "pi0": (False, False, False, False),  # pi0 without force (state = pose + gripper)
+}
+
+
+@PreTrainedConfig.register_subclass("ccvla")
+@dataclass
+class CCVLAConfig(PI0Config):
+    """CC-VLA = pi0 + historical force encoder + real-time force mapper + sparse-MoE residual fusion."""
+
+    # Backbone size: paper (gemma_2b + gemma_300m, pi0_base weights), small (300m + 300m), tiny (CPU).
+    model_size: str = "paper"
+    # Model variant: ccvla | ccvla_no_history | ccvla_single_stage | forcevla | pi0_force_state | pi0.
+    variant: str = "ccvla"
+    # Training stage of the two-stage variants: 1 = pi0 fine-tuning (force off), 2 = + force modules.
+    stage: int = 1
+    # Weights to start from (pretrained_model dir or Hub id, e.g. lerobot/pi0_base); non-strict, reported.
+    init_from: str | None = None
+    # Freeze the whole PaliGemma VLM (vision + language); trains the action expert and the new modules.
+    freeze_vlm: bool = False
+
+    # Samples in the wrench history (must match the dataset's wrench_history.* names).
+    history_len: int = schema.DEFAULT_HISTORY_LEN
+    # Samples per segment of the history encoder (history_len must be a multiple).
+    force_patch_len: int = 2
+    # Width of the history encoder's segment embeddings and force token.
+    force_embed_dim: int = 64
+    # Width of the history token and of the real-time force feature.
+    force_token_dim: int = 64
+    # Attention heads of the history encoder's cross-attention.
+    force_num_heads: int = 4
+    # Hidden width of the history encoder's MLP as a multiple of force_embed_dim.
+    force_mlp_ratio: float = 2.0
+    # Dropout inside the history encoder.
+    force_dropout: float = 0.0
+    # Hidden width of the real-time force mapper MLP.
+    rt_force_hidden_dim: int = 64
+
+    # Experts of the sparse-MoE fusion branch.
+    moe_num_experts: int = 4
+    # Experts used per token.
+    moe_top_k: int = 2
+    # Hidden width of each expert (None = the action-expert width).
+    moe_hidden_dim: int | None = None
+    # Weight of the MoE load-balancing loss in the training loss.
+    moe_balance_loss_weight: float = 0.01
+    # Weight of the MoE router z-loss in the training loss.
+    moe_z_loss_weight: float = 0.001
+
+    # Weight of the wrench part (6 dims) of the flow-matching loss.
+    wrench_loss_weight: float = 1.0
+
+    # Normalisation-scale floor of force channels (N), for the state's wrench and the history.
+    force_scale_floor: float = 2.0
+    # Normalisation-scale floor of torque channels (N·m).
+    torque_scale_floor: float = 0.2
+    # Normalisation-scale floor of pose and gripper channels (m, rad).
+    pose_scale_floor: float = 1e-3
+    # Normalised state and history values are clipped to ±this many scales.
+    state_clip_sigma: float = 10.0
+    # Names of observation.state, filled from the dataset (split by name into proprio + history).
+    state_feature_names: list[str] | None = None
+
+    # Tokenizer: a Hub name or "builtin:byt5" (file-free, offline). None = the size preset's default.
+    tokenizer_name: str | None = None
+    # Square input image size (None = the size preset's default: 224, tiny 64).
+    image_resolution: tuple[int, int] | None = None  # type: ignore[assignment]
+
+    # Actions predicted per inference (DESIGN §4: 40 at 10 fps).
+    chunk_size: int = 40
+    # Actions executed per inference (≈1 Hz replanning at 10 fps).
+    n_action_steps: int = 10
+    # Never push to the Hub unless asked.
+    push_to_hub: bool = False  # type: ignore[assignment]
+
+    # STATE is IDENTITY: the ccvla_split_state step normalises state and history with scale floors.
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            "VISUAL": NormalizationMode.IDENTITY,
+            "STATE": NormalizationMode.IDENTITY,
+            "ACTION": NormalizationMode.MEAN_STD,
+        }
+    )
+
+    def __post_init__(self) -> None:
+        if self.model_size not in MODEL_SIZES:
+            raise ValueError(f"model_size must be one of {MODEL_SIZES}, got {self.model_size!r}")
+        preset = PRESETS[self.model_size]
+        if self.image_resolution is None:
+            self.image_resolution = (preset.default_image_size, preset.default_image_size)
+        self.image_resolution = tuple(int(v) for v in self.image_resolution)  # type: ignore[assignment]
+        if self.tokenizer_name is None:
+            self.tokenizer_name = preset.default_tokenizer
+        if self.model_size == "small":  # pi0's variant fields are informative only: model_size decides
+            self.paligemma_variant = "gemma_300m"
+        super().__post_init__()
+        self._validate()
+
+    def _validate(self) -> None:
+        if self.variant not in VARIANTS:
+            raise ValueError(f"variant must be one of {tuple(VARIANTS)}, got {self.variant!r}")
+        if self.stage not in (1, 2):
+            raise ValueError(f"stage must be 1 or 2, got {self.stage}")
+        if self.stage == 2 and not self.is_two_stage:
+            raise ValueError(
+                f"variant {self.variant!r} is single-stage: use --policy.stage=1 (got stage={self.stage}); "
+                "two-stage variants are ccvla and ccvla_no_history"
+            )
+        if len(self.image_resolution) != 2 or self.image_resolution[0] != self.image_resolution[1]:
+            raise ValueError(f"image_resolution must be square (H, W), got {self.image_resolution}")
+        if self.model_size == "tiny" and not str(self.tokenizer_name).startswith("builtin:"):
+            raise ValueError(
+                f"model_size='tiny' has a {PRESETS['tiny'].vocab_size}-token vocabulary and needs "
+                f"tokenizer_name='builtin:byt5', got {self.tokenizer_name!r}"
+            )
+        if self.history_len < 1 or self.history_len % self.force_patch_len:
+            raise ValueError(
+                f"history_len ({self.history_len}) must be >= 1 and a multiple of force_patch_len "
+                f"({self.force_patch_len})"
+            )
+        if self.force_embed_dim % self.force_num_heads:
+            raise ValueError(
+                f"force_embed_dim ({self.force_embed_dim}) must be divisible by force_num_heads "
+                f"({self.force_num_heads})"
+            )
+        if self.moe_num_experts < 1 or not 1 <= self.moe_top_k <= self.moe_num_experts:
+            raise ValueError(
+                f"need moe_num_experts >= 1 and 1 <= moe_top_k <= moe_num_experts, got "
+                f"moe_num_experts={self.moe_num_experts}, moe_top_k={self.moe_top_k}"
+            )
+        for name in ("moe_balance_loss_weight", "moe_z_loss_weight", "wrench_loss_weight"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("force_scale_floor", "torque_scale_floor", "pose_scale_floor", "state_clip_sigma"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.use_relative_actions:
+            raise ValueError("ccvla predicts absolute TCP poses and wrenches; use_relative_actions must be False")
+        state_mode = self.normalization_mapping.get("STATE")
+        if state_mode not in (NormalizationMode.IDENTITY, "IDENTITY"):
+            raise ValueError(
+                "normalization_mapping['STATE'] must be IDENTITY for ccvla: the ccvla_split_state processor "
+                f"step normalises the state and the wrench history itself (got {state_mode})"
+            )
+        if self.chunk_size < 1:
+            raise ValueError(f"chunk_size must be >= 1, got {self.chunk_size}")
+        if self.freeze_vlm:
+            self.train_expert_only = True
+        if self.state_feature_names is not None:
+            self.check_state_names(self.state_feature_names)
+
+    # ---- derived switches -------------------------------------------------------------------------
+    @property
+    def is_two_stage(self) -> bool:
+        """True for variants trained in two stages (stage I pi0, stage II + force modules)."""
+        return VARIANTS[self.variant][2]
+
+    @property
+    def force_modules_enabled(self) -> bool:
+        """Whether the force encoders, the fusion projection and the MoE residual are built."""
+        uses_force = VARIANTS[self.variant][0]
+        return uses_force and (self.stage == 2 or not self.is_two_stage)
+
+    @property
+    def use_history_encoder(self) -> bool:
+        """Whether the historical force-sequence encoder is part of the model."""
+        return self.force_modules_enabled and VARIANTS[self.variant][1]
+
+    @property
+    def state_includes_wrench(self) -> bool:
+        """Whether the proprio state token sees the current wrench (False only for the no-force pi0)."""
+        return VARIANTS[self.variant][3]
+
+    # ---- dataset metadata -------------------------------------------------------------------------
+    def check_state_names(self, names: list[str]) -> None:
+        """Raise ``ValueError`` unless ``names`` hold the 13 proprio names and ``history_len`` history entries."""
+        found_h = schema.history_len_from_names(names)
+        if found_h != self.history_len:
+            raise ValueError(
+                f"the dataset's observation.state holds a wrench history of h={found_h}, but "
+                f"history_len={self.history_len}: pass --policy.history_len={found_h}"
+            )
+        schema.state_indices(names, self.history_len)
+
+    def set_dataset_feature_metadata(self, features: dict[str, Any]) -> None:
+        """Called by lerobot's ``make_policy``: record the state names that the processor splits by."""
+        feature = features.get(OBS_STATE)
+        if feature is None:
+            raise ValueError(
+                "ccvla needs 'observation.state' (pose, gripper, wrench and the wrench history, see "
+                "lerobot_ccvla.schema.state_names); the dataset has none"
+            )
+        names = feature.get("names")
+        if isinstance(names, dict) and len(names) == 1:
+            names = next(iter(names.values()))
+        if not names:
+            raise ValueError(
+                "the dataset's observation.state has no 'names'; ccvla splits the state by names "
+                "(lerobot_ccvla.schema.state_names(h)) and never by position. Record it with the schema's names."
+            )
+        names = [str(n) for n in names]
+        self.check_state_names(names)
+        self.state_feature_names = names

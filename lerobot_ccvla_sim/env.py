@@ -1,0 +1,119 @@
+"""Gymnasium env over :class:`~lerobot_ccvla_sim.session.SimSession`: what ``lerobot-eval`` runs.
+
+Observations are exactly the dataset schema (DESIGN.md §4): ``pixels = {"front", "wrist"}`` (HWC uint8) and
+``agent_pos`` = ``observation.state`` (13 + 6h float32, names in :attr:`CCVLASimEnv.state_names`). One
+``step`` executes one 13-D action for ``1/fps`` s through VG-ACC at 500 Hz.
+
+Episode end: ``terminated`` on success or on a protective stop; ``truncated`` by the TimeLimit wrapper that
+``gym.make`` adds (``max_episode_steps``). ``info`` carries ``is_success``, ``protective_stop`` and, at the end of
+an episode, ``episode_metrics`` (a dict of floats). Since ``lerobot-eval`` keeps only rewards and success, the
+env also appends every finished episode's metrics as one JSON line to ``metrics_path`` (see :mod:`.metrics_log`).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from lerobot_ccvla import schema
+from lerobot_ccvla.control import VGACCConfig
+from lerobot_ccvla_sim.metrics_log import EpisodeMetricsLog
+from lerobot_ccvla_sim.session import SessionConfig, SimSession
+from lerobot_ccvla_sim.sim_core import SimConfig
+from lerobot_ccvla_sim.tasks import canonical_task_id, make_task
+
+ACTION_LOW = np.array([-1.0, -1.0, -0.5, -np.pi, -np.pi, -np.pi, 0.0, -150, -150, -150, -15, -15, -15], np.float32)
+ACTION_HIGH = np.array([1.0, 1.0, 1.5, np.pi, np.pi, np.pi, schema.GRIPPER_MAX_WIDTH, 150, 150, 150, 15, 15, 15],
+                       np.float32)
+
+
+class CCVLASimEnv(gym.Env):
+    """One CC-VLA task condition (``task``: e.g. ``"wb_base"``, ``"PB-OOD"``)."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": schema.DEFAULT_FPS}
+
+    def __init__(
+        self,
+        task: str = "wb_base",
+        render_mode: str | None = "rgb_array",
+        image_size: int = 96,
+        fps: int = schema.DEFAULT_FPS,
+        history_len: int = schema.DEFAULT_HISTORY_LEN,
+        controller_mode: str = "variable",
+        ft_noise_std: float = 0.0,
+        metrics_path: str | None = None,
+    ) -> None:
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
+        self.task_id = canonical_task_id(task)
+        self.render_mode = render_mode
+        self.metadata = {**self.metadata, "render_fps": fps}
+        self._task = make_task(self.task_id)
+        cfg = SessionConfig(
+            fps=fps,
+            history_len=history_len,
+            sim=SimConfig(image_size=image_size, ft_noise_std=ft_noise_std),
+            controller=VGACCConfig(mode=controller_mode),
+        )
+        self.session = SimSession(self._task, cfg)
+        self.task_description = self._task.info.description
+        self.state_names = list(self.session.state_names)
+        n_state = len(self.state_names)
+        img = spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
+        self.observation_space = spaces.Dict(
+            {
+                "pixels": spaces.Dict({cam: img for cam in schema.CAMERA_NAMES}),
+                "agent_pos": spaces.Box(-np.inf, np.inf, (n_state,), np.float32),
+            }
+        )
+        self.action_space = spaces.Box(ACTION_LOW, ACTION_HIGH, dtype=np.float32)
+        self._metrics_log = EpisodeMetricsLog(metrics_path, self.task_id)
+        self._last_obs: dict[str, Any] | None = None
+        self._episode_done = False
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.session.reset(self.np_random)
+        self._episode_done = False
+        self._last_obs = self.session.observation()
+        return self._last_obs, {"is_success": False, "protective_stop": False, "task": self.task_description}
+
+    def step(self, action):
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        if a.shape != (schema.ACTION_DIM,):
+            raise ValueError(f"action must have shape (13,) = {schema.ACTION_NAMES}; got {np.shape(action)}")
+        self.session.apply_action(a)
+        self._last_obs = self.session.observation()
+        success = bool(self.session.task.is_success()) and not self.session.protective_stop
+        stop = self.session.protective_stop
+        terminated = success or stop
+        info: dict[str, Any] = {"is_success": success, "protective_stop": stop, "task": self.task_description}
+        if terminated or self.session.steps >= self._task.info.max_steps:
+            info["episode_metrics"] = self._finish_episode()
+        return self._last_obs, float(success), terminated, False, info
+
+    def _finish_episode(self) -> dict[str, float]:
+        metrics = self.session.metrics()
+        if not self._episode_done:
+            self._metrics_log.write(metrics)
+            self._episode_done = True
+        return metrics
+
+    def episode_metrics(self) -> dict[str, float]:
+        """Metrics of the current episode so far (also written to ``metrics_path`` when it ends)."""
+        return self.session.metrics()
+
+    def render(self):
+        if self._last_obs is None or "pixels" not in self._last_obs:
+            self.session.task.sync_visuals(self.session.sim)
+            return self.session.sim.render()["front"]
+        return self._last_obs["pixels"]["front"]
+
+    def close(self) -> None:
+        if self.session.steps and not self._episode_done:
+            self._finish_episode()
+        self.session.close()

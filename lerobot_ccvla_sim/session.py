@@ -1,0 +1,210 @@
+"""One simulated UR5e + one VG-ACC controller + one task: the 500 Hz loop every front end shares.
+
+The gym env (``lerobot-eval``), the lerobot ``Robot`` (``lerobot-record``), the scripted experts and the
+benchmarks all drive the arm through :class:`SimSession`, so demonstrations, evaluations and measurements obey
+the same compliance law. Each :meth:`SimSession.apply_action` executes one 13-D action for exactly
+``1/fps`` seconds of sim time: the trajectory layer interpolates from the current reference to the action,
+the admittance turns the measured wrench into a compliant reference, the servo IK tracks it.
+
+Observation vector (``agent_pos`` / ``observation.state``, see :mod:`lerobot_ccvla.schema`): TCP pose
+(base frame, rotvec relative to tool-down), gripper width, the controller's filtered wrench, and the wrench
+history as block means of the 500 Hz measured wrench over each history period, oldest first.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from lerobot_ccvla import schema
+from lerobot_ccvla.control import VGACC, VGACCConfig
+from lerobot_ccvla.control.rotations import action_rotvec_to_quat, quat_to_action_rotvec
+from lerobot_ccvla_sim.sim_core import SimConfig, UR5eSim
+from lerobot_ccvla_sim.tasks.base import Task
+
+
+@dataclass
+class SessionConfig:
+    """Rates and sizes of one session (defaults = the DESIGN.md data contract)."""
+
+    fps: int = schema.DEFAULT_FPS  # policy / dataset rate (Hz); one action lasts 1/fps s
+    history_len: int = schema.DEFAULT_HISTORY_LEN  # h: number of wrench-history entries in the state
+    history_period_s: float = schema.DEFAULT_HISTORY_PERIOD_S  # length of one history block mean (s)
+    render: bool = True  # render the cameras when an observation is requested
+    log_profiles: bool = False  # keep 100 Hz force/stiffness profiles for plots and metrics
+    sim: SimConfig = field(default_factory=SimConfig)  # the MuJoCo core
+    controller: VGACCConfig = field(default_factory=VGACCConfig)  # VG-ACC
+
+    def __post_init__(self) -> None:
+        if self.fps <= 0 or self.fps > schema.CONTROL_HZ:
+            raise ValueError(f"fps must be in (0, {schema.CONTROL_HZ}], got {self.fps}")
+        if self.history_len < 1:
+            raise ValueError(f"history_len must be >= 1, got {self.history_len}")
+        if self.history_period_s <= 0:
+            raise ValueError(f"history_period_s must be > 0, got {self.history_period_s}")
+
+
+class SimSession:
+    """Owns the sim, the controller and the task; see the module docstring."""
+
+    def __init__(self, task: Task, config: SessionConfig | None = None) -> None:
+        self.config = config or SessionConfig()
+        self.task = task
+        self.sim = UR5eSim(self.config.sim, scene_hook=task.build)
+        task.bind(self.sim)
+        self.controller = VGACC(self.config.controller)
+        self.dt = self.sim.dt
+        self._ticks_per_block = max(1, round(self.config.history_period_s / self.dt))
+        self.state_names = schema.state_names(self.config.history_len)
+        self._history = np.zeros((self.config.history_len, 6))
+        self._block_sum = np.zeros(6)
+        self._block_n = 0
+        self.last_output = None
+        self.profiles: dict[str, list] = {}
+        self._reset_stats()
+
+    # ------------------------------------------------------------------ lifecycle
+    def reset(self, rng: np.random.Generator) -> None:
+        """New randomised scene from ``rng``; arm at the task's start; controller and history cleared."""
+        start = self.task.reset(self.sim, rng)
+        self.sim.reset(q_arm=start.arm_q, gripper_width=start.gripper_width)
+        pos, quat = self.sim.tcp_pose()
+        self.controller.reset(self.sim.time, pos, quat, self.sim.gripper_width())
+        w = self.sim.wrench()
+        self._history[:] = w
+        self._block_sum[:] = 0.0
+        self._block_n = 0
+        self._last_wrench = w
+        self._reset_stats()
+
+    def close(self) -> None:
+        self.sim.close()
+
+    # ------------------------------------------------------------------ stepping
+    def apply_action(self, action: np.ndarray) -> None:
+        """Execute one 13-D action (schema.ACTION_NAMES) for exactly ``1/fps`` s of sim time."""
+        a = np.asarray(action, dtype=float).reshape(-1)
+        if a.shape != (schema.ACTION_DIM,):
+            raise ValueError(
+                f"action must have {schema.ACTION_DIM} entries {schema.ACTION_NAMES}; got shape {np.shape(action)}"
+            )
+        period = 1.0 / self.config.fps
+        self.controller.set_chunk(a[None, :], self.sim.time, period)
+        self.run_for(period)
+        self.steps += 1
+
+    def run_for(self, duration: float) -> None:
+        """Run the 500 Hz loop for ``duration`` seconds of sim time (whole ticks, by time, not by count)."""
+        n = max(1, round(duration / self.dt))
+        sim, ctrl, task = self.sim, self.controller, self.task
+        hist_every = self._ticks_per_block
+        log_every = max(1, round(0.01 / self.dt)) if self.config.log_profiles else 0
+        w = self._last_wrench
+        for _ in range(n):
+            out = ctrl.step(sim.time + self.dt, w)
+            sim.command_pose(out.pos, out.quat, out.twist)
+            sim.command_gripper(out.gripper)
+            sim.step()
+            w = sim.wrench()
+            task.on_control_step(sim, w)
+            self._block_sum += w
+            self._block_n += 1
+            if self._block_n >= hist_every:
+                self._history[:-1] = self._history[1:]
+                self._history[-1] = self._block_sum / self._block_n
+                self._block_sum[:] = 0.0
+                self._block_n = 0
+            fz_abs = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+            if fz_abs > self.peak_force:
+                self.peak_force = fz_abs
+            fw = out.filtered_wrench
+            ff = math.sqrt(fw[0] * fw[0] + fw[1] * fw[1] + fw[2] * fw[2])
+            if ff > self.max_filtered_force:
+                self.max_filtered_force = ff
+            self._tick += 1
+            if log_every and self._tick % log_every == 0:
+                self._log(out, w)
+        self._last_wrench = w
+        self.last_output = out
+
+    # ------------------------------------------------------------------ observations
+    def tcp_pose_vector(self) -> np.ndarray:
+        """(6,) TCP pose: base-frame position (m) and rotvec relative to tool-down (rad)."""
+        pos, quat = self.sim.tcp_pose()
+        return np.concatenate([pos, quat_to_action_rotvec(quat)])
+
+    def current_wrench(self) -> np.ndarray:
+        """(6,) filtered measured wrench (schema convention)."""
+        if self.last_output is None:
+            return np.asarray(self._last_wrench, dtype=float)
+        return np.asarray(self.last_output.filtered_wrench, dtype=float)
+
+    def state_vector(self) -> np.ndarray:
+        """(13 + 6h,) float32 ``observation.state`` in the order of :attr:`state_names`."""
+        return np.concatenate(
+            [self.tcp_pose_vector(), [self.sim.gripper_width()], self.current_wrench(), self._history.reshape(-1)]
+        ).astype(np.float32)
+
+    def wrench_history(self) -> np.ndarray:
+        """(h, 6) block-mean wrench history, oldest first."""
+        return self._history.copy()
+
+    def observation(self) -> dict:
+        """``{"pixels": {"front", "wrist"}, "agent_pos"}`` as the gym env and the robot emit them."""
+        obs = {"agent_pos": self.state_vector()}
+        if self.config.render:
+            self.task.sync_visuals(self.sim)
+            obs["pixels"] = self.sim.render()
+        return obs
+
+    def hold_action(self) -> np.ndarray:
+        """The 13-D action that holds the current measured pose with no feed-forward wrench."""
+        return np.concatenate([self.tcp_pose_vector(), [self.sim.gripper_width()], np.zeros(6)])
+
+    @property
+    def protective_stop(self) -> bool:
+        return bool(self.controller.protective_stop)
+
+    # ------------------------------------------------------------------ metrics
+    def _reset_stats(self) -> None:
+        self.steps = 0
+        self._tick = 0
+        self.peak_force = 0.0
+        self.max_filtered_force = 0.0
+        self.profiles = {k: [] for k in ("t", "wrench", "wrench_d", "stiffness", "tcp", "ref", "target")}
+
+    def _log(self, out, w: np.ndarray) -> None:
+        p = self.profiles
+        p["t"].append(self.sim.time)
+        p["wrench"].append(np.array(w))
+        p["wrench_d"].append(np.array(out.wrench_d))
+        p["stiffness"].append(np.array(out.stiffness))
+        p["tcp"].append(self.sim.tcp_pose()[0])
+        p["ref"].append(np.array(out.pos))
+        p["target"].append(np.array(out.target_pos))
+
+    def metrics(self) -> dict[str, float]:
+        """Per-episode metrics: generic ones plus the task's own."""
+        m = {
+            "success": float(self.task.is_success() and not self.protective_stop),
+            "protective_stop": float(self.protective_stop),
+            "peak_force": float(self.peak_force),
+            "max_filtered_force": float(self.max_filtered_force),
+            "episode_steps": float(self.steps),
+        }
+        m.update(self.task.metrics())
+        return m
+
+
+def action_from_pose(pos: np.ndarray, quat: np.ndarray, gripper: float, wrench: np.ndarray | None = None) -> np.ndarray:
+    """Pack a base-frame pose (pos, wxyz quat), gripper width and desired wrench into a 13-D action."""
+    w = np.zeros(6) if wrench is None else np.asarray(wrench, dtype=float)
+    return np.concatenate([np.asarray(pos, dtype=float), quat_to_action_rotvec(quat), [gripper], w])
+
+
+def pose_from_action(action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse of :func:`action_from_pose` for the pose part: (pos(3), quat(4))."""
+    a = np.asarray(action, dtype=float)
+    return a[:3].copy(), action_rotvec_to_quat(a[3:6])

@@ -1,0 +1,12 @@
+"""The paper's four contact-rich tasks and their variants, registered by id (see :mod:`.base`)."""
+
+from lerobot_ccvla_sim.tasks import wipe_board  # noqa: F401  (registers wb_base, wb_ood)
+from lerobot_ccvla_sim.tasks.base import (  # noqa: F401
+    Task,
+    TaskInfo,
+    TaskReset,
+    available_tasks,
+    canonical_task_id,
+    make_task,
+    register_task,
+)

@@ -1,0 +1,220 @@
+"""Whiteboard wiping (WB): wipe marker ink off a board while holding a 40 N normal force.
+
+Scene: a whiteboard on a riser in front of the robot (WB-OOD: the board 6 cm lower), an eraser rigidly held in
+the gripper (part of the F/T sensor's subtree, so its weight is tared away), and a patch of ink cells.
+
+Ink model (Archard-like wear): every ``WEAR_EVERY`` control ticks, each ink cell whose centre lies under the
+eraser pad loses ``WEAR_K · p · s`` of ink, with ``p`` the contact pressure (normal force / pad area, Pa) and
+``s`` the pad's sliding distance since the last update (m). ``WEAR_K`` is chosen so one pass at 40 N removes
+about 60 % of a cell's ink, i.e. a cell needs about two passes at 40 N; at 10 N the same strokes leave most
+of the ink (a test checks both).
+
+Success rule (documented, checked by :meth:`WipeBoardTask.is_success`): at least 90 % of the ink cells
+cleared (ink < 0.1) and no protective stop (the session adds the latter).
+
+Force-tracking error (DESIGN.md §4, the paper's metric): mean over in-contact 500 Hz samples of
+``|F_z − 40| / 40 · 100 %``, with ``F_z`` the measured (sensor) wrench's z component. "In contact" = the
+ground-truth pad–board normal force exceeds 1 N; the first 0.5 s after each touch-down (the controller's
+feed-forward ramp-in) are excluded so that the metric measures tracking, not the approach.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import mujoco
+import numpy as np
+
+from lerobot_ccvla_sim.tasks.base import Task, TaskInfo, TaskReset, register_task
+
+if TYPE_CHECKING:
+    from lerobot_ccvla_sim.sim_core import UR5eSim
+
+DESIRED_FORCE_N = 40.0
+BOARD_CENTER_XY = (0.50, 0.13)  # m, base frame
+BOARD_HALF = (0.16, 0.14, 0.01)  # half sizes (m): along x, along y, thickness
+BOARD_TOP_Z = {"base": 0.10, "ood": 0.04}  # m; OOD = 6 cm lower
+PAD_HALF = (0.02, 0.05, 0.008)  # eraser pad half sizes (m) in the tool frame (x, y, z)
+HANDLE_HALF = (0.012, 0.03, 0.02)
+PAD_GAP = 0.004  # m between the fingertips (TCP) and the pad's top face
+CELL = 0.01  # ink cell edge (m)
+INK_GRID = (12, 8)  # cells along x, along y
+WEAR_EVERY = 5  # control ticks between wear updates (100 Hz)
+WEAR_K = 0.6 * (4 * PAD_HALF[0] * PAD_HALF[1]) / (DESIRED_FORCE_N * 2 * PAD_HALF[0])
+SUCCESS_CLEARED = 0.9
+CONTACT_N = 1.0
+SETTLE_S = 0.5
+
+
+class WipeBoardTask(Task):
+    """WB-base / WB-OOD. ``variant`` is ``"base"`` or ``"ood"``."""
+
+    def __init__(self, variant: str = "base") -> None:
+        if variant not in BOARD_TOP_Z:
+            raise ValueError(f"WB variant must be one of {sorted(BOARD_TOP_Z)}, got {variant!r}")
+        super().__init__(variant)
+        self.board_top_z = BOARD_TOP_Z[variant]
+        self.info = TaskInfo(
+            task_id=f"wb_{variant}",
+            family="wb",
+            variant=variant,
+            description="wipe the marker off the whiteboard with the eraser, pressing firmly",
+            max_steps=220,
+            extra={"desired_force": DESIRED_FORCE_N},
+        )
+        n = INK_GRID[0] * INK_GRID[1]
+        self.ink = np.ones(n)
+        self._cells_local = np.array(
+            [((i + 0.5) * CELL, (j + 0.5) * CELL) for i in range(INK_GRID[0]) for j in range(INK_GRID[1])]
+        ) - np.array([INK_GRID[0] * CELL / 2, INK_GRID[1] * CELL / 2])
+        self.ink_center = np.array(BOARD_CENTER_XY, dtype=float)
+        self._reset_metrics()
+
+    # ------------------------------------------------------------------ scene
+    def build(self, spec: mujoco.MjSpec) -> None:
+        world = spec.worldbody
+        cx, cy = BOARD_CENTER_XY
+        top = self.board_top_z
+        riser_h = (top - 2 * BOARD_HALF[2]) / 2
+        riser = world.add_body(name="wb_riser", pos=[cx, cy, riser_h])
+        riser.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[BOARD_HALF[0] * 0.9, BOARD_HALF[1] * 0.9, riser_h],
+                       rgba=[0.35, 0.3, 0.25, 1], contype=0, conaffinity=0)
+        board = world.add_body(name="wb_board", pos=[cx, cy, top - BOARD_HALF[2]])
+        board.add_geom(name="wb_board", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(BOARD_HALF),
+                       rgba=[0.95, 0.95, 0.97, 1], friction=[0.3, 0.005, 0.0001], contype=1, conaffinity=3,
+                       solref=[0.005, 1])
+        self._ink_body_name = "wb_ink"
+        ink = world.add_body(name=self._ink_body_name, pos=[cx, cy, top + 0.0004])
+        for k, (x, y) in enumerate(self._cells_local):
+            ink.add_geom(name=f"wb_ink_{k}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[x, y, 0],
+                         size=[CELL / 2 * 0.98, CELL / 2 * 0.98, 0.0003], rgba=[0.1, 0.2, 0.8, 1],
+                         contype=0, conaffinity=0, group=1)
+        mount = spec.body("tool_mount")
+        eraser = mount.add_body(name="wb_eraser", pos=[0, 0, 0])
+        eraser.add_geom(name="wb_eraser_handle", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(HANDLE_HALF),
+                        pos=[0, 0, -HANDLE_HALF[2] + PAD_GAP], rgba=[0.2, 0.2, 0.25, 1], mass=0.05,
+                        contype=0, conaffinity=0)
+        pad_z = PAD_GAP + PAD_HALF[2]
+        eraser.add_geom(name="wb_eraser_pad", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(PAD_HALF),
+                        pos=[0, 0, pad_z], rgba=[0.9, 0.75, 0.3, 1], mass=0.05, contype=2, conaffinity=2,
+                        friction=[0.3, 0.005, 0.0001], solref=[0.05, 1], priority=1, condim=3)
+        eraser.add_site(name="wb_pad_face", pos=[0, 0, PAD_GAP + 2 * PAD_HALF[2]], size=[0.002, 0.002, 0.002])
+
+    def bind(self, sim: UR5eSim) -> None:
+        m = sim.model
+        self._pad_gid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "wb_eraser_pad")
+        self._board_gid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "wb_board")
+        self._face_sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "wb_pad_face")
+        self._tcp_sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "tcp")
+        self._ink_bid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, self._ink_body_name)
+        first = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "wb_ink_0")
+        self._ink_gids = np.arange(first, first + len(self.ink))
+        self._cforce = np.zeros(6)
+        # Distance from the TCP to the pad's contact face along the tool axis (m), from the compiled model.
+        d = mujoco.MjData(m)
+        mujoco.mj_kinematics(m, d)
+        tool_z = d.site_xmat[self._tcp_sid].reshape(3, 3)[:, 2]
+        self.face_offset = float((d.site_xpos[self._face_sid] - d.site_xpos[self._tcp_sid]) @ tool_z)
+
+    # ------------------------------------------------------------------ episode
+    def reset(self, sim: UR5eSim, rng: np.random.Generator) -> TaskReset:
+        self.ink[:] = rng.uniform(0.7, 1.0, size=self.ink.shape)
+        self.ink_center = np.array(BOARD_CENTER_XY) + rng.uniform([-0.03, -0.02], [0.03, 0.02])
+        sim.model.body_pos[self._ink_bid][:2] = self.ink_center
+        self._reset_metrics()
+        start_xy = self.ink_center + rng.uniform([-0.02, -0.02], [0.02, 0.02])
+        start_z = self.board_top_z + self.face_offset + rng.uniform(0.05, 0.08)
+        q = sim.ik(np.array([start_xy[0], start_xy[1], start_z]), _tool_down_quat(rng.normal(0, 0.02, 3)))
+        return TaskReset(arm_q=q, gripper_width=2 * HANDLE_HALF[1] + 0.002)
+
+    def _reset_metrics(self) -> None:
+        self._tick = 0
+        self._err_sum = 0.0
+        self._err_n = 0
+        self._contact_since = None
+        self._last_pad_xy = None
+        self._fz_sum = 0.0
+
+    def pad_normal_force(self, sim: UR5eSim) -> float:
+        """Ground-truth normal force between pad and board (N, >= 0)."""
+        d, m = sim.data, sim.model
+        total = 0.0
+        for i in range(d.ncon):
+            c = d.contact[i]
+            g1, g2 = c.geom1, c.geom2
+            if (g1 == self._pad_gid and g2 == self._board_gid) or (g2 == self._pad_gid and g1 == self._board_gid):
+                mujoco.mj_contactForce(m, d, i, self._cforce)
+                total += self._cforce[0]
+        return total
+
+    def on_control_step(self, sim: UR5eSim, wrench: np.ndarray) -> None:
+        self._tick += 1
+        fn = self.pad_normal_force(sim)
+        t = sim.time
+        if fn > CONTACT_N:
+            if self._contact_since is None:
+                self._contact_since = t
+            if t - self._contact_since >= SETTLE_S:
+                self._err_sum += abs(wrench[2] - DESIRED_FORCE_N) / DESIRED_FORCE_N
+                self._err_n += 1
+                self._fz_sum += wrench[2]
+        else:
+            self._contact_since = None
+        if self._tick % WEAR_EVERY:
+            return
+        pad_xy = sim.data.geom_xpos[self._pad_gid][:2].copy()
+        if self._last_pad_xy is not None and fn > CONTACT_N:
+            slip = float(np.hypot(*(pad_xy - self._last_pad_xy)))
+            if slip > 0.0:
+                rot = sim.data.geom_xmat[self._pad_gid].reshape(3, 3)
+                rel = self._cells_local + self.ink_center - pad_xy
+                u = rel @ rot[:2, 0]
+                v = rel @ rot[:2, 1]
+                under = (np.abs(u) <= PAD_HALF[0]) & (np.abs(v) <= PAD_HALF[1])
+                if under.any():
+                    pressure = fn / (4 * PAD_HALF[0] * PAD_HALF[1])
+                    self.ink[under] = np.maximum(0.0, self.ink[under] - WEAR_K * pressure * slip)
+        self._last_pad_xy = pad_xy
+
+    def sync_visuals(self, sim: UR5eSim) -> None:
+        sim.model.geom_rgba[self._ink_gids, 3] = np.clip(self.ink, 0.0, 1.0)
+
+    # ------------------------------------------------------------------ outcome
+    def cleared_fraction(self) -> float:
+        return float(np.mean(self.ink < 0.1))
+
+    def is_success(self) -> bool:
+        return self.cleared_fraction() >= SUCCESS_CLEARED
+
+    def force_tracking_error(self) -> float:
+        """Force-tracking error in % (nan if the pad never settled in contact)."""
+        return 100.0 * self._err_sum / self._err_n if self._err_n else float("nan")
+
+    def metrics(self) -> dict[str, float]:
+        return {
+            "wiped_fraction": self.cleared_fraction(),
+            "ink_removed": float(1.0 - np.mean(self.ink)),
+            "force_tracking_error": self.force_tracking_error(),
+            "mean_contact_fz": self._fz_sum / self._err_n if self._err_n else float("nan"),
+            "contact_time_s": self._err_n * 0.002,
+        }
+
+    def privileged_state(self) -> dict[str, Any]:
+        return {
+            "board_top_z": self.board_top_z,
+            "ink_center": self.ink_center.copy(),
+            "ink_extent": np.array([INK_GRID[0] * CELL, INK_GRID[1] * CELL]),
+            "face_offset": self.face_offset,
+            "pad_half": np.array(PAD_HALF),
+            "desired_force": DESIRED_FORCE_N,
+        }
+
+
+def _tool_down_quat(rotvec: np.ndarray) -> np.ndarray:
+    from lerobot_ccvla.control.rotations import action_rotvec_to_quat
+
+    return action_rotvec_to_quat(np.asarray(rotvec, dtype=float))
+
+
+register_task("wb_base", WipeBoardTask, "base", aliases=("WB-base", "wb"))
+register_task("wb_ood", WipeBoardTask, "ood", aliases=("WB-OOD",))
