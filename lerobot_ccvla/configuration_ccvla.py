@@ -23,6 +23,9 @@ from lerobot.utils.constants import OBS_STATE
 from lerobot_ccvla import schema
 from lerobot_ccvla.presets import MODEL_SIZES, PRESETS
 
+# The (h, 6) wrench history written by the ccvla_split_state processor step, normalised.
+OBS_WRENCH_HISTORY = "observation.wrench_history"
+
 # variant -> (uses force modules, uses the history encoder, two-stage, current wrench in the state)
 VARIANTS: dict[str, tuple[bool, bool, bool, bool]] = {
     "ccvla": (True, True, True, True),  # the paper's model

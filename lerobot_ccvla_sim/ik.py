@@ -14,6 +14,13 @@ import numpy as np
 ARM_JOINTS: tuple[str, ...] = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
 
 
+def _index(adrs: list[int]) -> slice | np.ndarray:
+    """A slice when the addresses are contiguous (cheap views), else an index array."""
+    if all(b == a + 1 for a, b in zip(adrs, adrs[1:], strict=False)):
+        return slice(adrs[0], adrs[-1] + 1)
+    return np.array(adrs)
+
+
 def quat_error(target: np.ndarray, current: np.ndarray, out: np.ndarray) -> np.ndarray:
     """Rotation vector (3,) in the base frame taking ``current`` to ``target`` (both wxyz): log(q_t q_c⁻¹)."""
     qc = np.empty(4)
@@ -53,15 +60,29 @@ class ArmKinematics:
 
     def __init__(self, model: mujoco.MjModel, tcp_site: str = "tcp") -> None:
         self.model = model
-        self.data = mujoco.MjData(model)
+        self.data = d = mujoco.MjData(model)
         self.jnt_ids = np.array([model.joint(n).id for n in ARM_JOINTS])
-        self.qpos_adr = np.array([model.jnt_qposadr[j] for j in self.jnt_ids])
+        self.qpos_adr = _index([int(model.jnt_qposadr[j]) for j in self.jnt_ids])
+        self.dof_adr = _index([int(model.jnt_dofadr[j]) for j in self.jnt_ids])
         self.site_id = model.site(tcp_site).id
         self.q_lo = model.jnt_range[self.jnt_ids, 0].copy()
         self.q_hi = model.jnt_range[self.jnt_ids, 1].copy()
+        # Preallocated buffers and views: the servoJ path calls dls_step at 500 Hz.
+        self._site_pos = d.site_xpos[self.site_id]
+        self._site_mat = d.site_xmat[self.site_id]
+        self._jacp = np.zeros((3, model.nv))
+        self._jacr = np.zeros((3, model.nv))
+        self._jac = np.zeros((6, 6))
+        self._a = np.zeros((6, 6))
+        self._lam_eye = np.eye(6)
+        self._lam = 1.0
         self._quat = np.empty(4)
+        self._quat_c = np.empty(4)
+        self._quat_e = np.empty(4)
         self._err = np.empty(6)
-        self._eye6 = np.eye(6)
+        self._sol = np.empty(6)
+        self._dq = np.empty(6)
+        self._qd = np.empty(6)
 
     def set_q(self, q: np.ndarray) -> None:
         """Place the private data at arm configuration ``q`` (6,) rad and run ``mj_kinematics``."""
@@ -70,8 +91,8 @@ class ArmKinematics:
 
     def pose(self) -> tuple[np.ndarray, np.ndarray]:
         """TCP (pos (3,), quat (4,) wxyz) of the private data's current configuration."""
-        mujoco.mju_mat2Quat(self._quat, self.data.site_xmat[self.site_id])
-        return self.data.site_xpos[self.site_id].copy(), self._quat.copy()
+        mujoco.mju_mat2Quat(self._quat, self._site_mat)
+        return self._site_pos.copy(), self._quat.copy()
 
     def fk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """TCP pose at arm configuration ``q`` (6,) rad: (pos (3,) m, quat (4,) wxyz), base frame."""
@@ -79,45 +100,54 @@ class ArmKinematics:
         return self.pose()
 
     def jacobian(self) -> np.ndarray:
-        """(6, 6) geometric Jacobian of the TCP (rows: linear m/rad then angular) at the private configuration.
+        """(6, 6) TCP Jacobian (rows: linear m/rad, then angular) at the private configuration (after set_q).
 
-        All arm joints are revolute, so column i is (a_i × (p − o_i), a_i) with the joint axis a_i and
-        anchor o_i from ``mj_kinematics``; no ``mj_comPos`` needed.
+        Returns an internal buffer; copy it to keep it.
         """
-        d = self.data
-        axes = d.xaxis[self.jnt_ids]
-        jac = np.empty((6, 6))
-        jac[:3] = np.cross(axes, d.site_xpos[self.site_id] - d.xanchor[self.jnt_ids]).T
-        jac[3:] = axes.T
-        return jac
+        m, d = self.model, self.data
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_jacSite(m, d, self._jacp, self._jacr, self.site_id)
+        self._jac[:3] = self._jacp[:, self.dof_adr]
+        self._jac[3:] = self._jacr[:, self.dof_adr]
+        return self._jac
 
     def pose_error(self, pos: np.ndarray, quat: np.ndarray) -> np.ndarray:
-        """(6,) error (target − current): position (m) then rotation vector (rad), base frame."""
-        d = self.data
+        """(6,) error (target − current): position (m) then rotation vector (rad), base frame (internal buffer)."""
         err = self._err
-        err[:3] = pos - d.site_xpos[self.site_id]
-        mujoco.mju_mat2Quat(self._quat, d.site_xmat[self.site_id])
-        quat_error(quat, self._quat, err[3:])
+        np.subtract(pos, self._site_pos, out=err[:3])
+        mujoco.mju_mat2Quat(self._quat, self._site_mat)
+        mujoco.mju_negQuat(self._quat_c, self._quat)
+        mujoco.mju_mulQuat(self._quat_e, quat, self._quat_c)
+        mujoco.mju_quat2Vel(err[3:], self._quat_e, 1.0)
         return err
 
     def dls_step(
         self, q: np.ndarray, pos: np.ndarray, quat: np.ndarray, damping: float, twist: np.ndarray | None = None
-    ) -> tuple[np.ndarray, np.ndarray | None, float]:
-        """One DLS iteration from ``q``: returns (q_new (6,), q̇ for ``twist`` or None, |error| before the step).
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """One DLS iteration from ``q`` (6,): returns (q_new (6,), q̇ (6,) for ``twist`` or None).
 
-        ``dq = Jᵀ (J Jᵀ + damping·I)⁻¹ e``; the optional twist (6,) (m/s, rad/s) is mapped with the same
-        damped inverse, giving the joint velocity feed-forward.
+        ``dq = Jᵀ (J Jᵀ + damping·I)⁻¹ e`` with e the pose error; the optional twist (6,) (m/s, rad/s) is mapped
+        by the same damped inverse, which gives the joint-velocity feed-forward. ``quat`` must be unit.
         """
         self.set_q(q)
         err = self.pose_error(pos, quat)
         jac = self.jacobian()
-        a = jac @ jac.T + damping * self._eye6
+        a = self._a
+        mujoco.mju_mulMatMatT(a, jac, jac)
+        if damping != self._lam:
+            self._lam_eye = np.eye(6) * damping
+            self._lam = damping
+        a += self._lam_eye
+        mujoco.mju_cholFactor(a, 0.0)
+        mujoco.mju_cholSolve(self._sol, a, err)
+        mujoco.mju_mulMatTVec(self._dq, jac, self._sol)
+        q_new = q + self._dq
         if twist is None:
-            sol = np.linalg.solve(a, err)
-            return q + jac.T @ sol, None, float(np.sqrt(err @ err))
-        sol = np.linalg.solve(a, np.column_stack((err, twist)))
-        step = jac.T @ sol
-        return q + step[:, 0], step[:, 1], float(np.sqrt(err @ err))
+            return q_new, None
+        mujoco.mju_cholSolve(self._sol, a, twist)
+        qd = np.empty(6)
+        mujoco.mju_mulMatTVec(qd, jac, self._sol)
+        return q_new, qd
 
     def solve(
         self,
@@ -148,7 +178,7 @@ class ArmKinematics:
             if err_norm < tol:
                 return q
             jac = self.jacobian()
-            dq = jac.T @ np.linalg.solve(jac @ jac.T + damping * self._eye6, err)
+            dq = jac.T @ np.linalg.solve(jac @ jac.T + damping * np.eye(6), err)
             n = float(np.abs(dq).max())
             if n > max_step:
                 dq *= max_step / n

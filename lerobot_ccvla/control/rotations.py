@@ -118,7 +118,9 @@ def _unit_quat(q, what: str = "quaternion") -> tuple[float, float, float, float]
     a = _vec(q, 4, f"{what} (w, x, y, z)")
     n = float(np.sqrt(a @ a))
     if n < 1e-9:
-        raise ValueError(f"{what} has (near) zero norm {n:g}; a rotation needs a unit quaternion (w, x, y, z)")
+        raise ValueError(
+            f"{what} has (near) zero norm {n:g}; a rotation needs a unit quaternion (w, x, y, z)"
+        )
     return (a[0] / n, a[1] / n, a[2] / n, a[3] / n)
 
 

@@ -107,7 +107,9 @@ class _BoundedLaw:
         lo, hi = self.k_min, self.k_max
         k_new = lo if k_new < lo else (hi if k_new > hi else k_new)
         sk = math.sqrt(k_prev)
-        k_cap = k_prev + self.update_dt * 2.0 * self.omega * sk * sk * sk / (sk + 2.0 * self.zeta * self.omega)
+        k_cap = k_prev + self.update_dt * 2.0 * self.omega * sk * sk * sk / (
+            sk + 2.0 * self.zeta * self.omega
+        )
         return k_cap if k_new > k_cap else k_new
 
 

@@ -90,7 +90,9 @@ class TrajectoryLayer:
         Raises ``ValueError`` on a wrong shape, NaN/Inf, or a non-positive ``dt``; the old plan is kept.
         """
         if not self._ready:
-            raise RuntimeError("TrajectoryLayer.set_chunk() called before reset(); reset at the measured pose first")
+            raise RuntimeError(
+                "TrajectoryLayer.set_chunk() called before reset(); reset at the measured pose first"
+            )
         a = np.asarray(actions, dtype=float)
         if a.ndim != 2 or a.shape[1] != ACTION_DIM or a.shape[0] < 1:
             raise ValueError(

@@ -1,0 +1,248 @@
+"""Cartesian admittance (translation + rotation, per axis, base frame, plain floats).
+
+The law, per axis (the paper's eq. 2 with the predicted wrench as feed-forward)::
+
+    M ẍ + D ẋ + K (x − x_d) = F_ext − F_d          (translation; rotation alike with I, K_r, D_r, τ)
+
+``x`` is the compliant reference pose the servo tracks. In free space with F_d,z = +40 N the reference
+sinks toward ``x_d,z − F_d/K`` until the contact pushes back with 40 N.
+
+``damping_reference`` picks what the damper acts on:
+
+* ``"relative"`` (default): ``D (ẋ − ẋ_d)`` and ``M (ẍ − ẍ_d)`` — the law is written on the deviation
+  ``e = x − x_d``, so a moving target is tracked without lag (x = x_d exactly when F_ext = F_d) and the
+  only path error is the force one, F/K. This is the usual admittance around a moving set-point.
+* ``"absolute"``: ``D ẋ`` exactly as printed; a target moving at v lags by ``D·v/K`` (2.4 cm at 9 cm/s
+  with K = 2500, ζ = 3, M = 5) — kept for the ablation.
+
+Damping: ``D = max(2ζ√(K·M), d_min)`` per axis, recomputed every step from the current (filtered) K; the
+floor keeps enough damping against stiff contact when K adapts down. Integration: semi-implicit Euler at
+``dt``. Rotation is integrated on the quaternion (``q ← exp(ω dt) ⊗ q``, base-frame ω), the orientation
+error is the quaternion log, never Euler angles. An optional :class:`~.safety.ReferenceLimiter` clips the
+output; the internal state is then re-synchronised to the clipped pose (anti-windup).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .rotations import _qexp, _qlog, _qmul, _qrot, _unit_quat, _vec
+from .safety import ReferenceLimiter
+
+__all__ = ["DAMPING_REFERENCES", "Admittance", "AdmittanceOutput"]
+
+DAMPING_REFERENCES = ("relative", "absolute")
+
+
+@dataclass(slots=True)
+class AdmittanceOutput:
+    """Compliant reference: pos (3,) m, quat (4,) (w, x, y, z), vel (3,) m/s, omega (3,) rad/s (base
+    frame), damping (6,) N·s/m and N·m·s/rad used in this step."""
+
+    pos: np.ndarray
+    quat: np.ndarray
+    vel: np.ndarray
+    omega: np.ndarray
+    damping: np.ndarray
+
+
+def _positive3(v, what: str) -> tuple[float, float, float]:
+    a = np.broadcast_to(np.asarray(v, dtype=float), (3,))
+    if not np.all(np.isfinite(a)) or np.any(a <= 0.0):
+        raise ValueError(f"{what} must be 3 positive finite values (x, y, z), got {a.tolist()}")
+    return tuple(a.tolist())
+
+
+class Admittance:
+    """Per-axis admittance with virtual mass ``mass`` (kg) and ``inertia`` (kg·m²); see the module docstring."""
+
+    def __init__(
+        self,
+        dt: float,
+        mass=(5.0, 5.0, 5.0),
+        inertia=(0.5, 0.5, 0.5),
+        zeta: float = 3.0,
+        zeta_rot: float = 4.0,
+        d_min: float = 0.0,
+        d_min_rot: float = 0.0,
+        damping_reference: str = "relative",
+        limiter: ReferenceLimiter | None = None,
+    ) -> None:
+        if not (dt > 0.0 and math.isfinite(dt)):
+            raise ValueError(f"dt must be a positive finite number of seconds, got {dt}")
+        if not (zeta > 0.0 and zeta_rot > 0.0 and d_min >= 0.0 and d_min_rot >= 0.0):
+            raise ValueError(
+                f"need zeta, zeta_rot > 0 and d_min, d_min_rot >= 0; got {zeta}, {zeta_rot}, {d_min}, {d_min_rot}"
+            )
+        if damping_reference not in DAMPING_REFERENCES:
+            raise ValueError(
+                f"damping_reference must be one of {DAMPING_REFERENCES}, got {damping_reference!r}"
+            )
+        self.dt = float(dt)
+        self.mass = _positive3(mass, "mass (kg)")
+        self.inertia = _positive3(inertia, "inertia (kg·m²)")
+        self.zeta, self.zeta_rot = float(zeta), float(zeta_rot)
+        self.d_min, self.d_min_rot = float(d_min), float(d_min_rot)
+        self.relative = damping_reference == "relative"
+        self.limiter = limiter
+        # 2ζ√M per axis, so that D = c·√K
+        self._cm = [2.0 * self.zeta * math.sqrt(m) for m in self.mass] + [
+            2.0 * self.zeta_rot * math.sqrt(m) for m in self.inertia
+        ]
+        self._dmin = (self.d_min,) * 3 + (self.d_min_rot,) * 3
+        self.reset((0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))
+
+    # -- state ----------------------------------------------------------------------------------
+    def reset(self, pos, quat) -> None:
+        """Start at rest at ``pos`` (3,) m and ``quat`` (4,), with x_d = x (zero deviation)."""
+        p = tuple(_vec(pos, 3, "pos").tolist())
+        q = _unit_quat(quat, "quat")
+        self.pos, self.quat = p, q
+        self.vel = (0.0, 0.0, 0.0)
+        self.omega = (0.0, 0.0, 0.0)
+        self.e = [0.0, 0.0, 0.0]  # x − x_d
+        self.ed = [0.0, 0.0, 0.0]  # ẋ − ẋ_d
+        self.qe = (1.0, 0.0, 0.0, 0.0)  # q ⊗ q_d⁻¹
+        self.we = (0.0, 0.0, 0.0)  # ω − R(q_e) ω_d
+        self.damp = [0.0] * 6
+        if self.limiter is not None:
+            self.limiter.reset(p, q)
+
+    def damping(self, stiffness) -> list[float]:
+        """D (6 floats) for stiffness K (6 floats): ``max(2ζ√(K·M), d_min)`` per axis."""
+        out = []
+        for i in range(6):
+            d = self._cm[i] * math.sqrt(stiffness[i])
+            out.append(d if d > self._dmin[i] else self._dmin[i])
+        return out
+
+    # -- float hot path -------------------------------------------------------------------------
+    def _step(self, xd, vd, qd, wd, K, F) -> None:
+        """Advance one step. xd, vd (3), qd (4), wd (3): target pose and velocity at this step;
+        K (6): stiffness; F (6): F_ext − F_d. Results in pos, quat, vel, omega, damp."""
+        dt = self.dt
+        D = self.damping(K)
+        self.damp = D
+        m = self.mass
+        # ---- translation
+        if self.relative:
+            e, ed = self.e, self.ed
+            for i in range(3):
+                ed[i] += dt * (F[i] - D[i] * ed[i] - K[i] * e[i]) / m[i]
+                e[i] += dt * ed[i]
+            x = (xd[0] + e[0], xd[1] + e[1], xd[2] + e[2])
+        else:
+            x0, v0 = self.pos, self.vel
+            v = [v0[i] + dt * (F[i] - D[i] * v0[i] - K[i] * (x0[i] - xd[i])) / m[i] for i in range(3)]
+            x = (x0[0] + dt * v[0], x0[1] + dt * v[1], x0[2] + dt * v[2])
+        # ---- rotation
+        I = self.inertia
+        qdw, qdx, qdy, qdz = qd
+        if self.relative:
+            qe = self.qe
+            er = _qlog(*qe)
+            we = [
+                self.we[i] + dt * (F[3 + i] - D[3 + i] * self.we[i] - K[3 + i] * er[i]) / I[i]
+                for i in range(3)
+            ]
+            qe = _qmul(*_qexp(we[0] * dt, we[1] * dt, we[2] * dt), *qe)
+            q = _qmul(*qe, qdw, qdx, qdy, qdz)
+        else:
+            q0, w0 = self.quat, self.omega
+            er = _qlog(*_qmul(*q0, qdw, -qdx, -qdy, -qdz))
+            we = [w0[i] + dt * (F[3 + i] - D[3 + i] * w0[i] - K[3 + i] * er[i]) / I[i] for i in range(3)]
+            q = _qmul(*_qexp(we[0] * dt, we[1] * dt, we[2] * dt), *q0)
+            qe = None
+        self._commit(x, q, xd, vd, qd, wd, None if self.relative else v, we, qe)
+
+    def _track(self, xd, vd, qd, wd) -> None:
+        """Position mode: the reference is the target itself (then the limiter)."""
+        self.damp = [0.0] * 6
+        self.e = [0.0, 0.0, 0.0]
+        self.ed = [0.0, 0.0, 0.0]
+        we = (0.0, 0.0, 0.0) if self.relative else tuple(wd)
+        self._commit(tuple(xd), tuple(qd), xd, vd, qd, wd, tuple(vd), we, (1.0, 0.0, 0.0, 0.0))
+
+    def _hold(self, xd, vd, qd, wd) -> None:
+        """Keep the current pose at zero velocity; the state is re-expressed against the target (xd, qd)."""
+        p, q = self.pos, self.quat
+        self.vel = (0.0, 0.0, 0.0)
+        self.omega = (0.0, 0.0, 0.0)
+        self.e = [p[i] - xd[i] for i in range(3)]
+        self.ed = [-vd[i] for i in range(3)]
+        qe = _qmul(*q, qd[0], -qd[1], -qd[2], -qd[3])
+        self.qe = qe
+        rw = _qrot(*qe, *wd)
+        self.we = (-rw[0], -rw[1], -rw[2]) if self.relative else (0.0, 0.0, 0.0)
+        if self.limiter is not None:
+            self.limiter.halt()
+
+    def _commit(self, x, q, xd, vd, qd, wd, v_abs, we, qe) -> None:
+        """Apply the limiter to the proposed pose and store a consistent state.
+
+        Relative mode: the state is (e, ė, q_e, ω_e) and ``v_abs`` is unused; absolute mode: the state is
+        (pos, vel, quat, ω) with ``v_abs`` the new velocity and ``we`` the new ω (``qe`` unused).
+        """
+        lim = self.limiter
+        clipped_t = clipped_r = False
+        if lim is not None:
+            x0, x1, x2, clipped_t = lim.translate(*x)
+            x = (x0, x1, x2)
+            q0, q1, q2, q3, clipped_r = lim.rotate(*q)
+            q = (q0, q1, q2, q3)
+        else:
+            n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+            q = (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+        self.pos, self.quat = x, q
+        if self.relative:
+            if clipped_t:
+                v = lim.vel
+                self.e = [x[i] - xd[i] for i in range(3)]
+                self.ed = [v[i] - vd[i] for i in range(3)]
+            ed = self.ed
+            self.vel = lim.vel if lim is not None else (vd[0] + ed[0], vd[1] + ed[1], vd[2] + ed[2])
+            if clipped_r:
+                qe = _qmul(*q, qd[0], -qd[1], -qd[2], -qd[3])
+            rw = _qrot(*qe, *wd)
+            if clipped_r:
+                w = lim.omega
+                we = (w[0] - rw[0], w[1] - rw[1], w[2] - rw[2])
+            self.qe = qe
+            self.we = tuple(we)
+            self.omega = lim.omega if lim is not None else (we[0] + rw[0], we[1] + rw[1], we[2] + rw[2])
+        else:
+            self.vel = lim.vel if clipped_t else tuple(v_abs)
+            self.omega = lim.omega if clipped_r else tuple(we)
+            self.e = [x[i] - xd[i] for i in range(3)]
+
+    # -- public (validating, numpy) -------------------------------------------------------------
+    def step(
+        self,
+        target_pos,
+        target_quat,
+        stiffness,
+        wrench_error,
+        target_vel=None,
+        target_omega=None,
+    ) -> AdmittanceOutput:
+        """One step toward ``target_pos`` (3,) / ``target_quat`` (4,) with ``stiffness`` (6,) N/m, N·m/rad
+        and ``wrench_error`` = F_ext − F_d (6,); optional target velocity (3,) m/s and ω (3,) rad/s."""
+        xd = tuple(_vec(target_pos, 3, "target_pos").tolist())
+        qd = _unit_quat(target_quat, "target_quat")
+        K = _vec(stiffness, 6, "stiffness").tolist()
+        if min(K) < 0.0:
+            raise ValueError(f"stiffness must be >= 0, got {K}")
+        F = _vec(wrench_error, 6, "wrench_error").tolist()
+        vd = (0.0,) * 3 if target_vel is None else tuple(_vec(target_vel, 3, "target_vel").tolist())
+        wd = (0.0,) * 3 if target_omega is None else tuple(_vec(target_omega, 3, "target_omega").tolist())
+        self._step(xd, vd, qd, wd, K, F)
+        return AdmittanceOutput(
+            pos=np.array(self.pos),
+            quat=np.array(self.quat),
+            vel=np.array(self.vel),
+            omega=np.array(self.omega),
+            damping=np.array(self.damp),
+        )

@@ -1,0 +1,384 @@
+"""VG-ACC: the VLA-guided adaptive compliance controller (paper §III-E) as one 500 Hz step function.
+
+Per :meth:`VGACC.step` (all in the base frame, SI units):
+
+1. NaN/Inf guard on the measured wrench; 30 Hz low-pass of the wrench; protective stop on the filtered |F|.
+2. Trajectory layer: the chunk is sampled at ``t`` → target pose x_d, its velocity, gripper width, F_d.
+3. Feed-forward ramp on F_d (rises over ``ff_ramp_s``).
+4. Stiffness law every ``stiffness_update_every`` steps on the filtered force error F_ext − F_d.
+5. Admittance ``M ẍ + D ẋ + K (x − x_d) = F_ext − F_d`` with ``D = 2ζ√(K·M)`` → compliant reference.
+6. Velocity / acceleration limits on the reference.
+
+The controller never touches a robot: the caller sends ``pos``/``quat`` (and ``twist`` as velocity feed-
+forward) to its servo (sim IK or UR servoj) and feeds back the measured wrench. No MuJoCo, no torch.
+
+Modes (the paper's Table II ablation): ``"variable"`` (adaptive translational K by ``stiffness_law``),
+``"fixed_low"`` (K = k_min), ``"fixed_high"`` (K = k_max), ``"position"`` ("wo VG-ACC": the reference is
+the interpolated chunk itself, F_d ignored; the reported stiffness is the nominal k_max).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from lerobot_ccvla.schema import ACTION_DIM
+
+from .admittance import DAMPING_REFERENCES, Admittance
+from .rotations import _unit_quat, _vec
+from .safety import FeedForwardRamp, ProtectiveStop, ReferenceLimiter, WrenchFilter, all_finite
+from .stiffness import STIFFNESS_LAWS, FixedStiffness, make_stiffness_law
+from .trajectory import INTERPOLATIONS, TrajectoryLayer
+
+__all__ = ["MODES", "VGACC", "ControlOutput", "VGACCConfig"]
+
+MODES = ("variable", "fixed_low", "fixed_high", "position")
+
+
+@dataclass
+class VGACCConfig:
+    """Configuration of :class:`VGACC`. Defaults follow the paper and the measured sim facts."""
+
+    mode: str = (
+        "variable"  # "variable" | "fixed_low" (K=k_min) | "fixed_high" (K=k_max) | "position" (no VG-ACC)
+    )
+    stiffness_law: str = "directional"  # law of the "variable" mode: "directional" | "paper" | "paper_ema"
+    dt: float = 0.002  # control period (s); 500 Hz
+    interpolation: str = "minjerk"  # trajectory position interpolation: "minjerk" | "linear"
+    damping_reference: str = "relative"  # damper on ẋ − ẋ_d ("relative") or on ẋ as printed ("absolute")
+    k_min: float = 400.0  # translational stiffness lower bound K_min (N/m), the paper's value
+    k_max: float = 2500.0  # translational stiffness upper bound K_max (N/m), the paper's value
+    k_init: float | None = (
+        None  # variable mode start K (N/m); None = the law's own (paper: K_min, directional: K_max)
+    )
+    k_rot: float = 100.0  # rotational stiffness (N·m/rad), fixed in every mode
+    mass: tuple[float, float, float] = (
+        5.0,
+        5.0,
+        5.0,
+    )  # translational virtual mass (kg); < 5 kg was unstable in sim
+    inertia: tuple[float, float, float] = (0.5, 0.5, 0.5)  # rotational virtual inertia (kg·m²)
+    zeta: float = 3.0  # damping ratio ζ of D = 2ζ√(K·M) (translation); also ζ of the stiffness-rate bound
+    zeta_rot: float = 4.0  # damping ratio for rotation
+    d_min: float = 100.0  # damping floor (N·s/m) against stiff contact when K is low
+    d_min_rot: float = 5.0  # rotational damping floor (N·m·s/rad)
+    stiffness_update_every: int = 5  # control steps per stiffness update (1 = every step; 5 = 10 ms)
+    lam: float = 1.0  # λ of α = λ|F_err| ((N/m)/N per update)
+    beta: float = 0.5  # stiffness low-pass coefficient β, 0 < β ≤ 1
+    omega: float = 10.0  # ω (rad/s) of the rate bound K̇ < 2ω√K³/(√K + 2ζω)
+    alpha_min: float = 20.0  # directional law: minimum step (N/m per update) so K always reaches its bound
+    f_demand_on: float = 5.0  # directional law: |F_d| (N) above which an axis is force-controlled
+    f_demand_off: float = 2.0  # directional law: |F_d| (N) below which (for t_release) it is released
+    f_contact_on: float = 30.0  # directional law: unexpected |F_err| (N) that softens a free axis ...
+    f_contact_off: float = 15.0  # ... until |F_err| falls below this (N) for t_release
+    t_contact_on: float = 0.05  # directional law: persistence (s) before an unexpected force softens an axis
+    t_release: float = 0.2  # directional law: dwell (s) before an axis goes back to stiff
+    wrench_lpf_hz: float = 30.0  # cut-off (Hz) of the wrench low-pass used by the stiffness law and the stop
+    admittance_lpf_hz: float | None = (
+        None  # optional low-pass (Hz) on the wrench fed to the admittance; None = raw
+    )
+    v_max: float = 0.25  # reference speed limit (m/s)
+    a_max: float = 2.0  # reference acceleration limit (m/s²); braking is never limited
+    w_max: float = 1.0  # reference angular speed limit (rad/s)
+    alpha_max: float = 10.0  # reference angular acceleration limit (rad/s²)
+    ff_ramp_s: float = 0.5  # a rise of F_d reaches its commanded value within this time (s); 0 = no ramp
+    ff_ramp_force_ref: float = (
+        10.0  # smallest force (N) the ramp rate is scaled to (rate = max(|F_d|, ref)/ramp)
+    )
+    ff_ramp_torque_ref: float = 1.0  # same for torques (N·m)
+    stop_force: float = 75.0  # protective stop: filtered |F| limit (N), latched until reset()
+    stop_torque: float | None = None  # optional filtered |τ| limit (N·m)
+
+    def __post_init__(self) -> None:
+        bad: list[str] = []
+
+        def need(ok: bool, msg: str) -> None:
+            if not ok:
+                bad.append(msg)
+
+        def pos(name: str) -> None:
+            v = getattr(self, name)
+            need(isinstance(v, int | float) and math.isfinite(v) and v > 0, f"{name}={v!r} must be > 0")
+
+        need(self.mode in MODES, f"mode={self.mode!r} must be one of {MODES}")
+        need(
+            self.stiffness_law in STIFFNESS_LAWS,
+            f"stiffness_law={self.stiffness_law!r} not in {STIFFNESS_LAWS}",
+        )
+        need(
+            self.interpolation in INTERPOLATIONS,
+            f"interpolation={self.interpolation!r} not in {INTERPOLATIONS}",
+        )
+        need(
+            self.damping_reference in DAMPING_REFERENCES,
+            f"damping_reference={self.damping_reference!r} not in {DAMPING_REFERENCES}",
+        )
+        for name in (
+            "dt", "k_min", "k_max", "k_rot", "zeta", "zeta_rot", "omega", "beta", "wrench_lpf_hz",
+            "v_max", "a_max", "w_max", "alpha_max", "ff_ramp_force_ref", "ff_ramp_torque_ref", "stop_force",
+        ):  # fmt: skip
+            pos(name)
+        if not bad:
+            need(self.k_min <= self.k_max, f"k_min={self.k_min} must be <= k_max={self.k_max}")
+            need(self.beta <= 1.0, f"beta={self.beta} must be in (0, 1]")
+            need(self.dt <= 0.1, f"dt={self.dt} s is not a control period (expected ~0.002)")
+        if self.k_init is not None:
+            need(self.k_min <= self.k_init <= self.k_max, f"k_init={self.k_init} must lie in [k_min, k_max]")
+        for name in ("mass", "inertia"):
+            v = tuple(getattr(self, name))
+            need(
+                len(v) == 3 and all(math.isfinite(x) and x > 0 for x in v),
+                f"{name}={v!r} must be 3 positive values",
+            )
+        for name in ("d_min", "d_min_rot", "lam", "alpha_min", "f_demand_off", "f_contact_off", "t_contact_on",
+                     "t_release", "ff_ramp_s"):  # fmt: skip
+            v = getattr(self, name)
+            need(math.isfinite(v) and v >= 0, f"{name}={v!r} must be >= 0")
+        need(
+            self.f_demand_off <= self.f_demand_on,
+            f"f_demand_off={self.f_demand_off} > f_demand_on={self.f_demand_on}",
+        )
+        need(
+            self.f_contact_off <= self.f_contact_on,
+            f"f_contact_off={self.f_contact_off} > f_contact_on={self.f_contact_on}",
+        )
+        need(
+            isinstance(self.stiffness_update_every, int) and self.stiffness_update_every >= 1,
+            f"stiffness_update_every={self.stiffness_update_every!r} must be an int >= 1",
+        )
+        if self.admittance_lpf_hz is not None:
+            need(
+                self.admittance_lpf_hz > 0, f"admittance_lpf_hz={self.admittance_lpf_hz} must be > 0 or None"
+            )
+        if self.stop_torque is not None:
+            need(self.stop_torque > 0, f"stop_torque={self.stop_torque} must be > 0 or None")
+        if bad:
+            raise ValueError("invalid VGACCConfig: " + "; ".join(bad))
+        self.mass = tuple(float(x) for x in self.mass)
+        self.inertia = tuple(float(x) for x in self.inertia)
+
+    def to_dict(self) -> dict:
+        """Plain dict of the fields (for logging / dataset metadata)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass(slots=True)
+class ControlOutput:
+    """One controller step. Arrays are fresh views into one per-step buffer (base frame, SI units).
+
+    pos (3,) m and quat (4,) (w, x, y, z): the compliant reference to servo to;
+    gripper: commanded width (m); twist (6,): reference (v m/s, ω rad/s) for servo velocity feed-forward;
+    stiffness (6,) N/m, N·m/rad and damping (6,) N·s/m, N·m·s/rad used this step;
+    wrench_d (6,): the feed-forward F_d after the ramp (zero in position mode and while stopped);
+    target_pos (3,), target_quat (4,): the un-compliant x_d from the trajectory layer;
+    protective_stop: latched stop flag; fault: why this step deviated (stop, NaN input) or None;
+    filtered_wrench (6,): the low-passed measured wrench the stop and the stiffness law use.
+    """
+
+    pos: np.ndarray
+    quat: np.ndarray
+    gripper: float
+    twist: np.ndarray
+    stiffness: np.ndarray
+    damping: np.ndarray
+    wrench_d: np.ndarray
+    target_pos: np.ndarray
+    target_quat: np.ndarray
+    protective_stop: bool
+    fault: str | None
+    filtered_wrench: np.ndarray
+
+
+_ZERO6 = (0.0,) * 6
+
+
+class VGACC:
+    """The controller; see the module docstring. Call :meth:`reset` at the measured pose first."""
+
+    def __init__(self, config: VGACCConfig | None = None) -> None:
+        self.config = cfg = VGACCConfig() if config is None else config
+        self.traj = TrajectoryLayer(cfg.interpolation)
+        self.limiter = ReferenceLimiter(cfg.dt, cfg.v_max, cfg.a_max, cfg.w_max, cfg.alpha_max)
+        self.admittance = Admittance(
+            cfg.dt,
+            mass=cfg.mass,
+            inertia=cfg.inertia,
+            zeta=cfg.zeta,
+            zeta_rot=cfg.zeta_rot,
+            d_min=cfg.d_min,
+            d_min_rot=cfg.d_min_rot,
+            damping_reference=cfg.damping_reference,
+            limiter=self.limiter,
+        )
+        if cfg.mode == "variable":
+            common = dict(
+                k_min=cfg.k_min,
+                k_max=cfg.k_max,
+                update_dt=cfg.dt * cfg.stiffness_update_every,
+                omega=cfg.omega,
+                zeta=cfg.zeta,
+                k_init=cfg.k_init,
+                lam=cfg.lam,
+                beta=cfg.beta,
+            )
+            if cfg.stiffness_law == "directional":
+                common.update(
+                    alpha_min=cfg.alpha_min,
+                    f_demand_on=cfg.f_demand_on,
+                    f_demand_off=cfg.f_demand_off,
+                    f_contact_on=cfg.f_contact_on,
+                    f_contact_off=cfg.f_contact_off,
+                    t_contact_on=cfg.t_contact_on,
+                    t_release=cfg.t_release,
+                )
+            self.law = make_stiffness_law(cfg.stiffness_law, **common)
+        else:
+            self.law = FixedStiffness(cfg.k_min if cfg.mode == "fixed_low" else cfg.k_max)
+        self.ramp = FeedForwardRamp(cfg.dt, cfg.ff_ramp_s, cfg.ff_ramp_force_ref, cfg.ff_ramp_torque_ref)
+        self.wrench_filter = WrenchFilter(cfg.dt, cfg.wrench_lpf_hz)
+        self.adm_filter = (
+            None if cfg.admittance_lpf_hz is None else WrenchFilter(cfg.dt, cfg.admittance_lpf_hz)
+        )
+        self.stop = ProtectiveStop(cfg.stop_force, cfg.stop_torque)
+        self._krot = (cfg.k_rot,) * 3
+        self._position = cfg.mode == "position"
+        self._every = cfg.stiffness_update_every
+        self._ready = False
+
+    # -- lifecycle ------------------------------------------------------------------------------
+    def reset(self, t: float, pos, quat, gripper: float) -> None:
+        """Start at the measured pose ``pos`` (3,) m, ``quat`` (4,) and ``gripper`` width (m) at time ``t`` (s).
+
+        Holds that pose, F_d = 0, K per the mode (the paper's law: K_min), clears faults and the stop.
+        """
+        p = _vec(pos, 3, "pos")
+        q = np.array(_unit_quat(quat, "quat"))
+        self.traj.reset(t, p, q, gripper)
+        self.admittance.reset(p, q)
+        self.law.reset()
+        self.ramp.reset()
+        self.wrench_filter.reset()
+        if self.adm_filter is not None:
+            self.adm_filter.reset()
+        self.stop.reset()
+        self._fault: str | None = None
+        self._pending_fault: str | None = None
+        self._n = 0
+        self._k = (
+            [*self.law.k, *self._krot] if not self._position else [self.config.k_max] * 3 + list(self._krot)
+        )
+        self._d_nominal = self.admittance.damping(self._k)
+        self._ready = True
+
+    def set_chunk(self, actions, t_start: float, dt: float) -> bool:
+        """Execute a chunk ``actions`` (N, 13) (action convention), action i reached at ``t_start + (i+1)·dt``.
+
+        Returns False when the chunk was not taken: while the protective stop is latched (ignored), or when
+        it holds NaN/Inf (the current target is then held and a fault is reported). Wrong shapes or a bad
+        ``dt`` raise ``ValueError``.
+        """
+        self._check_ready()
+        if self.stop.tripped:
+            return False
+        a = np.asarray(actions, dtype=float)
+        if a.ndim == 2 and a.shape[1] == ACTION_DIM and a.shape[0] >= 1 and not np.all(np.isfinite(a)):
+            self.traj.hold_current(float(t_start))
+            self._fault = self._pending_fault = (
+                f"nonfinite_action: chunk with NaN/Inf at (row, col) {np.argwhere(~np.isfinite(a))[:3].tolist()} "
+                "rejected; holding the current target"
+            )
+            return False
+        self.traj.set_chunk(a, t_start, dt)
+        return True
+
+    # -- properties -----------------------------------------------------------------------------
+    @property
+    def protective_stop(self) -> bool:
+        """True once the protective stop has tripped (latched until :meth:`reset`)."""
+        return self.stop.tripped
+
+    @property
+    def fault(self) -> str | None:
+        """The most recent fault message since :meth:`reset` (sticky), or None."""
+        return self._fault if self._ready else None
+
+    @property
+    def stiffness(self) -> np.ndarray:
+        """Current stiffness (6,): translational N/m then rotational N·m/rad."""
+        self._check_ready()
+        return np.array(self._k)
+
+    def _check_ready(self) -> None:
+        if not self._ready:
+            raise RuntimeError("VGACC: call reset(t, pos, quat, gripper) at the measured pose first")
+
+    # -- the 500 Hz step ------------------------------------------------------------------------
+    def step(self, t: float, wrench_ext) -> ControlOutput:
+        """One control step at time ``t`` (s) with the measured wrench ``wrench_ext`` (6,) (environment on
+        tool, base frame, N and N·m about the TCP). Returns the :class:`ControlOutput`."""
+        if not self._ready:
+            self._check_ready()
+        if type(wrench_ext) is np.ndarray:
+            if wrench_ext.shape != (6,):
+                raise ValueError(
+                    f"wrench_ext must have shape (6,) = (fx, fy, fz, tx, ty, tz), got {wrench_ext.shape}"
+                )
+            w = wrench_ext.tolist()
+        else:
+            w = [float(v) for v in wrench_ext]
+            if len(w) != 6:
+                raise ValueError(f"wrench_ext must have 6 entries (fx, fy, fz, tx, ty, tz), got {len(w)}")
+        t = float(t)
+        if not math.isfinite(t):
+            raise ValueError(f"t must be finite, got {t}")
+        adm = self.admittance
+        fault = self._pending_fault
+        self._pending_fault = None
+
+        good = all_finite(w)
+        if good:
+            filt = self.wrench_filter.step(w)
+        else:
+            filt = self.wrench_filter.value
+            fault = self._fault = f"nonfinite_wrench: {w}; holding the last good reference"
+
+        s = self.traj._sample(t)
+        xd, qd, vd, wd = s[0:3], s[3:7], s[14:17], s[20:23]
+        fd = _ZERO6
+        if self.stop.tripped or (good and self.stop.check(filt)):
+            if adm.vel != (0.0, 0.0, 0.0) or adm.omega != (0.0, 0.0, 0.0):
+                adm._hold(xd, vd, qd, wd)
+            self.ramp.reset()
+            fault = self._fault = self.stop.reason
+        elif not good:
+            adm._hold(xd, vd, qd, wd)
+        elif self._position:
+            adm._track(xd, vd, qd, wd)
+        else:
+            fd = self.ramp.step(s[8:14])
+            if self._n % self._every == 0:
+                kt = self.law.update((filt[0] - fd[0], filt[1] - fd[1], filt[2] - fd[2]), (s[8], s[9], s[10]))
+                self._k = [kt[0], kt[1], kt[2], *self._krot]
+            wa = w if self.adm_filter is None else self.adm_filter.step(w)
+            adm._step(xd, vd, qd, wd, self._k, [wa[i] - fd[i] for i in range(6)])
+        self._n += 1
+
+        K = self._k
+        D = self._d_nominal if self._position else adm.damp
+        buf = np.array((*adm.pos, *adm.quat, *adm.vel, *adm.omega, *K, *D, *fd, *xd, *qd, *filt))
+        return ControlOutput(
+            pos=buf[0:3],
+            quat=buf[3:7],
+            gripper=s[7],
+            twist=buf[7:13],
+            stiffness=buf[13:19],
+            damping=buf[19:25],
+            wrench_d=buf[25:31],
+            target_pos=buf[31:34],
+            target_quat=buf[34:38],
+            protective_stop=self.stop.tripped,
+            fault=fault,
+            filtered_wrench=buf[38:44],
+        )

@@ -1,0 +1,423 @@
+"""CC-VLA policy: lerobot's pi0 extended by subclassing (no copied modeling code).
+
+Where the force enters the network, and why
+-------------------------------------------
+pi0 runs a prefix (image + language tokens, PaliGemma) and a suffix (one state token, then one
+token per action of the chunk, the Gemma action expert); the suffix attends to the prefix, never
+the other way round, and ``action_out_proj`` maps each action token to a velocity.
+
+1. **Proprio state token** (all variants): the 13-D proprio state (pose, gripper, current wrench)
+   goes through pi0's ``state_proj`` (the ``pi0`` variant zeroes the wrench part).
+2. **Force tokens → suffix state token** (force variants): the history token
+   (:class:`ForceHistoryEncoder` over the ``(h, 6)`` history) and the real-time token
+   (:class:`RealTimeForceMapper` over the current wrench) are concatenated and *added* to the
+   suffix state token through ``force_fusion_proj``, a zero-initialised linear map to the expert
+   width. Why additive and not extra tokens: a zero-valued extra key still takes softmax mass in
+   every attention layer, so the stage-II model would not start at the stage-I policy; an exact
+   zero added to an existing token does. Why the suffix: the action expert is where the paper fuses
+   force (the VLM prefix stays a vision-language encoder and its KV cache is unchanged).
+3. **Cross-modal fusion expert → action output** (force variants): ``action_out_proj`` becomes a
+   :class:`MoEResidualLinear`: ``linear(x) + Σ_top-k gate_e · expert_e(x)`` per action token ``x``.
+   The router sees ``[LayerNorm(mean-pooled prefix embeddings), LayerNorm(force tokens)]`` (the
+   pooled prefix = SigLIP image features and language embeddings, stashed by ``embed_prefix``), so
+   experts are picked by task/phase (vision-language) and contact state (force). The experts' last
+   layers are zero-initialised: the residual is exactly 0 at insertion.
+
+Both force paths are exact zeros at initialisation, so a stage-II model initialised from a stage-I
+checkpoint predicts exactly the stage-I chunk for the same noise. The MoE load-balancing and
+router z-losses are added to the flow-matching loss, and the expert load is logged.
+
+Per-call inputs (force tokens, pooled prefix) are stashed on ``self.model`` by
+:meth:`CCVLAPytorch.force_context` around ``forward`` / ``predict_action_chunk`` (pi0's methods
+have no slot for extra inputs); every new module lives under ``self.model`` so checkpoints load.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import load_file
+from torch import Tensor, nn
+
+from lerobot.configs import PreTrainedConfig
+from lerobot.policies.common.vla_utils import pad_vector
+from lerobot.policies.pi0.modeling_pi0 import PI0Policy, PI0Pytorch
+from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.policies.rtc.modeling_rtc import RTCProcessor
+from lerobot.utils.constants import ACTION, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS, OBS_STATE
+
+from lerobot_ccvla import schema
+from lerobot_ccvla.configuration_ccvla import OBS_WRENCH_HISTORY, CCVLAConfig
+from lerobot_ccvla.force_encoder import ForceHistoryEncoder, RealTimeForceMapper
+from lerobot_ccvla.moe import MoEResidualLinear
+from lerobot_ccvla.presets import PRESETS, build_backbone
+
+logger = logging.getLogger(__name__)
+
+# Keys of modules that do not exist in pi0 / a stage-I checkpoint (fresh when initialising stage II).
+NEW_MODULE_PREFIXES = (
+    "model.force_history_encoder.",
+    "model.force_rt_mapper.",
+    "model.force_fusion_proj.",
+    "model.router_vl_norm.",
+    "model.router_force_norm.",
+    "model.action_out_proj.moe.",
+)
+_HUB_KWARGS = ("force_download", "resume_download", "proxies", "token", "cache_dir", "local_files_only", "revision")
+_LOADING_CHECKPOINT: ContextVar[bool] = ContextVar("ccvla_loading_checkpoint", default=False)
+
+
+class CCVLAPytorch(PI0Pytorch):
+    """pi0's flow-matching model + force encoders + zero-initialised fusion + sparse-MoE residual."""
+
+    def __init__(self, config: CCVLAConfig, rtc_processor: RTCProcessor | None = None) -> None:
+        nn.Module.__init__(self)  # pi0's __init__ would build the stock backbone; we size it by preset
+        self.config = config
+        self.rtc_processor = rtc_processor
+        spec = PRESETS[config.model_size]
+        self.paligemma_with_expert = build_backbone(
+            config.model_size,
+            precision=config.dtype,
+            image_size=config.image_resolution[0],
+            freeze_vision_encoder=config.freeze_vision_encoder,
+            train_expert_only=config.train_expert_only,
+        )
+        width = spec.expert.width
+        # pi0's five heads, same names and shapes (pi0_base keys load)
+        self.action_in_proj = nn.Linear(config.max_action_dim, width)
+        self.action_out_proj: nn.Linear = nn.Linear(width, config.max_action_dim)
+        self.state_proj = nn.Linear(config.max_state_dim, width)
+        self.action_time_mlp_in = nn.Linear(2 * width, width)
+        self.action_time_mlp_out = nn.Linear(width, width)
+        self.gradient_checkpointing_enabled = False
+
+        self.force_history_encoder: ForceHistoryEncoder | None = None
+        self.force_rt_mapper: RealTimeForceMapper | None = None
+        self.force_fusion_proj: nn.Linear | None = None
+        if config.force_modules_enabled:
+            n_tokens = 2 if config.use_history_encoder else 1
+            if config.use_history_encoder:
+                self.force_history_encoder = ForceHistoryEncoder(
+                    history_len=config.history_len,
+                    patch_len=config.force_patch_len,
+                    embed_dim=config.force_embed_dim,
+                    out_dim=config.force_token_dim,
+                    num_heads=config.force_num_heads,
+                    mlp_ratio=config.force_mlp_ratio,
+                    dropout=config.force_dropout,
+                )
+            self.force_rt_mapper = RealTimeForceMapper(
+                out_dim=config.force_token_dim, hidden_dim=config.rt_force_hidden_dim
+            )
+            force_dim = n_tokens * config.force_token_dim
+            self.force_fusion_proj = nn.Linear(force_dim, width)
+            nn.init.zeros_(self.force_fusion_proj.weight)
+            nn.init.zeros_(self.force_fusion_proj.bias)
+            self.router_vl_norm = nn.LayerNorm(spec.vlm.width)
+            self.router_force_norm = nn.LayerNorm(force_dim)
+            self.action_out_proj = MoEResidualLinear.from_linear(
+                self.action_out_proj,
+                router_dim=spec.vlm.width + force_dim,
+                num_experts=config.moe_num_experts,
+                top_k=config.moe_top_k,
+                hidden_dim=config.moe_hidden_dim,
+                zero_init_output=True,
+            )
+        self._force_feature: Tensor | None = None
+        self._vl_pooled: Tensor | None = None
+
+        if config.compile_model:
+            torch.set_float32_matmul_precision("high")
+            self.sample_actions = torch.compile(self.sample_actions, mode=config.compile_mode)
+            self.forward = torch.compile(self.forward, mode=config.compile_mode)
+
+    @property
+    def force_enabled(self) -> bool:
+        return self.force_fusion_proj is not None
+
+    @contextmanager
+    def force_context(self, proprio: Tensor, history: Tensor | None) -> Iterator[None]:
+        """Encode the force inputs once for this call; cleared on exit.
+
+        Args:
+            proprio: normalised proprio state ``(B, 13)`` (the current wrench is ``[:, 7:13]``).
+            history: normalised wrench history ``(B, h, 6)``, oldest first (None if unused).
+        """
+        if not self.force_enabled:
+            yield
+            return
+        feats = []
+        if self.force_history_encoder is not None:
+            if history is None:
+                raise ValueError(f"this ccvla variant needs '{OBS_WRENCH_HISTORY}' (run the ccvla preprocessor)")
+            feats.append(self.force_history_encoder(history.float()))
+        feats.append(self.force_rt_mapper(proprio[:, schema.WRENCH_SLICE].float()))
+        self._force_feature = torch.cat(feats, dim=-1)
+        try:
+            yield
+        finally:
+            self._force_feature = None
+            self._vl_pooled = None
+            self.action_out_proj.set_router_context(None)
+
+    def embed_prefix(self, images, img_masks, lang_tokens, lang_masks) -> tuple[Tensor, Tensor, Tensor]:
+        """pi0's prefix; also stashes the mask-weighted mean of the prefix embeddings ``(B, W_vlm)``."""
+        embs, pad_masks, att_masks = super().embed_prefix(images, img_masks, lang_tokens, lang_masks)
+        if self.force_enabled:
+            m = pad_masks.to(torch.float32)[..., None]
+            self._vl_pooled = (embs.float() * m).sum(dim=1) / m.sum(dim=1).clamp_min(1.0)
+        return embs, pad_masks, att_masks
+
+    def embed_suffix(self, state, noisy_actions, timestep):  # noqa: ANN001, ANN201 - pi0's signature
+        """pi0's suffix; adds the fused force tokens to the state token and sets the MoE router context."""
+        embs, pad_masks, att_masks, adarms_cond = super().embed_suffix(state, noisy_actions, timestep)
+        if not self.force_enabled:
+            return embs, pad_masks, att_masks, adarms_cond
+        if self._force_feature is None or self._vl_pooled is None:
+            raise RuntimeError("ccvla force modules need CCVLAPytorch.force_context (call through CCVLAPolicy)")
+        force = self._force_feature
+        delta = self.force_fusion_proj(force).to(embs.dtype)  # (B, W_expert); exactly 0 at init
+        embs = torch.cat([embs[:, :1] + delta[:, None], embs[:, 1:]], dim=1)
+        ctx = torch.cat([self.router_vl_norm(self._vl_pooled), self.router_force_norm(force)], dim=-1)
+        self.action_out_proj.set_router_context(ctx)
+        return embs, pad_masks, att_masks, adarms_cond
+
+
+@dataclass
+class LoadReport:
+    """What a non-strict weight load did (``policy.load_report``)."""
+
+    source: str
+    loaded: int = 0
+    fresh_new_modules: list[str] = field(default_factory=list)
+    missing: list[str] = field(default_factory=list)
+    unexpected: list[str] = field(default_factory=list)
+    mismatched: list[str] = field(default_factory=list)
+
+    def summary(self) -> str:
+        def show(keys: list[str]) -> str:
+            return ", ".join(keys[:10]) + (f" … (+{len(keys) - 10})" if len(keys) > 10 else "")
+
+        lines = [f"weights from {self.source}: {self.loaded} tensors loaded"]
+        if self.fresh_new_modules:
+            lines.append(f"  {len(self.fresh_new_modules)} new-module tensors fresh (force encoders, fusion, MoE)")
+        for label, keys in (("missing", self.missing), ("unexpected", self.unexpected)):
+            if keys:
+                lines.append(f"  {len(keys)} {label}: {show(keys)}")
+        if self.mismatched:
+            lines.append(f"  {len(self.mismatched)} shape-mismatched (kept fresh): {show(self.mismatched)}")
+        return "\n".join(lines)
+
+
+class CCVLAPolicy(PI0Policy):
+    """CC-VLA policy (``--policy.type=ccvla``): pi0 + force history encoder + sparse-MoE fusion."""
+
+    config_class = CCVLAConfig
+    name = "ccvla"
+
+    def __init__(self, config: CCVLAConfig, **kwargs: Any) -> None:
+        PreTrainedPolicy.__init__(self, config)
+        config.validate_features()
+        self.config = config
+        self.init_rtc_processor()
+        self.model = CCVLAPytorch(config, rtc_processor=self.rtc_processor)
+        if config.gradient_checkpointing:
+            self.model.gradient_checkpointing_enable()
+        self.load_report: LoadReport | None = None
+        if config.init_from and not _LOADING_CHECKPOINT.get():
+            self.load_report = self.load_weights(config.init_from, allow_partial=True)
+        if config.stage == 2 and not config.init_from and not _LOADING_CHECKPOINT.get():
+            logger.warning("ccvla stage 2 without --policy.init_from: the backbone starts from random weights")
+        self.model.to(config.device)
+        self.reset()
+
+    # ---- weights --------------------------------------------------------------------------------
+    @staticmethod
+    def _resolve_weights(source: str | Path, **hub_kwargs: Any) -> Path:
+        local = Path(source)
+        if local.is_dir():
+            file = local / "model.safetensors"
+            if not file.is_file():
+                raise FileNotFoundError(f"{file} does not exist: refusing to continue with random weights")
+            return file
+        from transformers.utils import cached_file
+
+        try:
+            resolved = cached_file(str(source), "model.safetensors", **hub_kwargs)
+        except Exception as e:  # noqa: BLE001 - re-raised with context, never a silent random init
+            raise OSError(f"could not fetch model.safetensors from {source!r}: {e}") from e
+        if resolved is None:
+            raise OSError(f"could not fetch model.safetensors from {source!r}")
+        return Path(resolved)
+
+    def load_weights(self, source: str | Path, allow_partial: bool, **hub_kwargs: Any) -> LoadReport:
+        """Load weights non-strictly and report; raises if the file is absent or nothing matches.
+
+        Args:
+            source: a ``pretrained_model`` directory or a Hub id (pi0 or ccvla weights).
+            allow_partial: if False (loading a ccvla checkpoint), any missing/unexpected/mismatched key raises.
+        """
+        raw = load_file(str(self._resolve_weights(source, **hub_kwargs)))
+        fixed = self._fix_pytorch_state_dict_keys(raw, self.config)
+        incoming = {k if k.startswith("model.") else f"model.{k}": v for k, v in fixed.items()}
+        own = self.state_dict()
+        report = LoadReport(source=str(source))
+        usable = {}
+        for key, value in incoming.items():
+            if key not in own:
+                report.unexpected.append(key)
+            elif tuple(own[key].shape) != tuple(value.shape):
+                report.mismatched.append(f"{key} {tuple(value.shape)}->{tuple(own[key].shape)}")
+            else:
+                usable[key] = value
+        self.load_state_dict(usable, strict=False)
+        loaded_ptrs = {own[k].data_ptr() for k in usable}
+        for key, tensor in own.items():
+            if key in usable or tensor.data_ptr() in loaded_ptrs:  # tied weights count as loaded
+                continue
+            target = report.fresh_new_modules if key.startswith(NEW_MODULE_PREFIXES) else report.missing
+            target.append(key)
+        report.loaded = len(usable)
+        if report.loaded == 0:
+            raise ValueError(f"no tensor of {source!r} matches this ccvla model:\n{report.summary()}")
+        problems = report.missing or report.unexpected or report.mismatched
+        if not allow_partial and (problems or report.fresh_new_modules):
+            raise RuntimeError(
+                f"checkpoint does not match the ccvla config:\n{report.summary()}\n"
+                "To start a new stage from other weights use --policy.init_from=<pretrained_model dir>."
+            )
+        (logger.warning if problems else logger.info)(report.summary())
+        return report
+
+    @classmethod
+    def from_pretrained(
+        cls,
+        pretrained_name_or_path: str | Path,
+        *,
+        config: PreTrainedConfig | None = None,
+        strict: bool = True,
+        **kwargs: Any,
+    ) -> CCVLAPolicy:
+        """Load a ccvla checkpoint (``config.json`` + ``model.safetensors``); ``init_from`` is not re-applied.
+
+        With ``strict`` (default) every key must match; otherwise the mismatch is reported in
+        ``policy.load_report``. A missing file raises instead of returning random weights.
+        """
+        hub_kwargs = {k: kwargs.pop(k) for k in _HUB_KWARGS if k in kwargs and kwargs[k] is not None}
+        if config is None:
+            config = PreTrainedConfig.from_pretrained(pretrained_name_or_path, **hub_kwargs)
+        token = _LOADING_CHECKPOINT.set(True)
+        try:
+            policy = cls(config, **kwargs)
+        finally:
+            _LOADING_CHECKPOINT.reset(token)
+        cached_kwargs = {k: v for k, v in hub_kwargs.items() if k != "resume_download"}
+        policy.load_report = policy.load_weights(pretrained_name_or_path, allow_partial=not strict, **cached_kwargs)
+        policy.to(config.device)
+        policy.eval()
+        return policy
+
+    def get_optim_params(self) -> list[nn.Parameter]:
+        return [p for p in self.parameters() if p.requires_grad]
+
+    # ---- inputs ---------------------------------------------------------------------------------
+    def _proprio(self, batch: dict[str, Tensor]) -> Tensor:
+        state = batch[OBS_STATE]
+        if state.shape[-1] != schema.PROPRIO_DIM:
+            raise ValueError(
+                f"ccvla expects the 13-D proprio observation.state produced by the ccvla_split_state "
+                f"processor step, got {state.shape[-1]} entries: run the policy's preprocessor first"
+            )
+        return state
+
+    def prepare_state(self, batch: dict[str, Tensor]) -> Tensor:
+        """Pad the proprio state to ``max_state_dim``; the no-force ``pi0`` variant drops the wrench."""
+        state = self._proprio(batch)
+        if not self.config.state_includes_wrench:
+            state = state[..., : schema.GRIPPER_INDEX + 1]
+        return pad_vector(state, self.config.max_state_dim)
+
+    def _force_inputs(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor | None]:
+        return self._proprio(batch), batch.get(OBS_WRENCH_HISTORY)
+
+    def _action_parts(self, action_dim: int) -> dict[str, list[int]]:
+        names = self.config.action_feature_names or (list(schema.ACTION_NAMES) if action_dim == 13 else None)
+        if names is None or len(names) != action_dim:
+            raise ValueError(f"ccvla needs the 13 named actions of lerobot_ccvla.schema.ACTION_NAMES, got {names}")
+        pos = {n: i for i, n in enumerate(names)}
+        missing = [n for n in schema.ACTION_NAMES if n not in pos]
+        if missing:
+            raise ValueError(f"the action feature lacks {missing}; expected lerobot_ccvla.schema.ACTION_NAMES")
+        return {
+            "pose": [pos[n] for n in schema.POSE_NAMES],
+            "gripper": [pos[schema.GRIPPER_NAME]],
+            "wrench": [pos[n] for n in schema.WRENCH_NAMES],
+        }
+
+    # ---- inference ------------------------------------------------------------------------------
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
+        """Full chunk ``(B, chunk_size, 13)``: pose, gripper, feed-forward wrench (normalised).
+
+        ``kwargs`` go to pi0's ``sample_actions`` (e.g. ``noise`` ``(B, chunk, max_action_dim)``).
+        """
+        self.eval()
+        with self.model.force_context(*self._force_inputs(batch)):
+            return super().predict_action_chunk(batch, **kwargs)
+
+    # ---- training -------------------------------------------------------------------------------
+    def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
+        """Flow-matching loss masked by ``action_is_pad`` + MoE aux losses; logs per-part losses and expert load.
+
+        Returns the scalar loss (``reduction="mean"``) or per-sample losses ``(B,)`` (``"none"``).
+        """
+        images, img_masks = self._preprocess_images(batch)
+        lang_tokens, lang_masks = batch[OBS_LANGUAGE_TOKENS], batch[OBS_LANGUAGE_ATTENTION_MASK]
+        state = self.prepare_state(batch)
+        actions = self.prepare_action(batch)
+        noise = self.model.sample_noise(actions.shape, actions.device)
+        time = self.model.sample_time(actions.shape[0], actions.device)
+        with self.model.force_context(*self._force_inputs(batch)):
+            losses = self.model.forward(images, img_masks, lang_tokens, lang_masks, state, actions, noise, time)
+            aux = dict(getattr(self.model.action_out_proj, "aux", {}) or {})
+
+        action_dim = self.config.output_features[ACTION].shape[0]
+        losses = losses[:, :, :action_dim]  # (B, T, 13)
+        parts = self._action_parts(action_dim)
+        pad = batch.get("action_is_pad")
+        valid = torch.ones(losses.shape[:2], device=losses.device) if pad is None else (~pad.bool()).float()
+        weights = torch.ones(action_dim, device=losses.device)
+        weights[parts["wrench"]] = self.config.wrench_loss_weight
+        per_token = (losses * weights).mean(dim=-1) * valid  # (B, T)
+        per_sample = per_token.sum(dim=1) / valid.sum(dim=1).clamp_min(1.0)
+        n_valid = valid.sum().clamp_min(1.0)
+        loss_fm = per_token.sum() / n_valid
+
+        aux_loss = losses.new_zeros(())
+        loss_dict: dict[str, Any] = {}
+        for part, idx in parts.items():
+            loss_dict[f"loss_{part}"] = ((losses[..., idx].mean(dim=-1) * valid).sum() / n_valid).item()
+        if aux:
+            aux_loss = (
+                self.config.moe_balance_loss_weight * aux["balance_loss"]
+                + self.config.moe_z_loss_weight * aux["z_loss"]
+            )
+            loss_dict["moe_balance_loss"] = aux["balance_loss"].item()
+            loss_dict["moe_z_loss"] = aux["z_loss"].item()
+            for e, load in enumerate(aux["expert_load"].tolist()):
+                loss_dict[f"expert_load_{e}"] = load
+        loss_dict["loss_fm"] = loss_fm.item()
+        if reduction == "none":
+            out = per_sample + aux_loss
+            loss_dict["loss"] = out.mean().item()
+            return out, loss_dict
+        loss = loss_fm + aux_loss
+        loss_dict["loss"] = loss.item()
+        return loss, loss_dict

@@ -1,0 +1,239 @@
+"""Pre/post-processors of CC-VLA and the registered ``ccvla_*`` processor steps.
+
+Pre-processor (order is part of the saved JSON contract)::
+
+    rename_observations -> add_batch_dim -> pi0_new_line -> ccvla_tokenizer -> device
+        -> ccvla_split_state -> normalizer (actions; images identity) ...
+    ... unnormalizer (actions) -> device(cpu)
+
+lerobot's default steps keep their registry names, so lerobot-eval's overrides of
+``device_processor`` / ``rename_observations_processor`` and lerobot-train's of
+``normalizer_processor`` / ``unnormalizer_processor`` work unchanged.
+
+``ccvla_split_state`` splits ``observation.state`` (DESIGN §4: pose, gripper, wrench, then the
+flattened wrench history) **by names** into the 13-D proprio state (``observation.state``) and the
+``(h, 6)`` history (``observation.wrench_history``), and normalises both with mean/std whose scale
+has a per-axis floor (force 2 N, torque 0.2 N·m by default) and clips at ±10 scales: torque
+channels barely vary in demonstrations, so plain mean/std would blow closed-loop readings up to
+tens of sigmas (DESIGN §5). The history uses one mean/scale per axis, pooled over its h entries.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from transformers import ByT5Tokenizer
+
+from lerobot.configs import FeatureType, PipelineFeatureType, PolicyFeature
+from lerobot.policies.pi0.processor_pi0 import Pi0NewLineProcessor
+from lerobot.processor import (
+    ObservationProcessorStep,
+    PolicyAction,
+    PolicyProcessorPipeline,
+    ProcessorStep,
+    ProcessorStepRegistry,
+    TokenizerProcessorStep,
+    make_default_policy_processor_steps,
+    make_policy_processor_pipelines,
+)
+from lerobot.utils.constants import OBS_STATE
+
+from lerobot_ccvla import schema
+from lerobot_ccvla.configuration_ccvla import OBS_WRENCH_HISTORY, CCVLAConfig
+
+BUILTIN_TOKENIZERS = ("builtin:byt5",)
+
+
+def build_builtin_tokenizer(name: str) -> Any:
+    """A tokenizer that needs no files (works offline, saves as its name)."""
+    if name == "builtin:byt5":
+        return ByT5Tokenizer()
+    raise ValueError(f"unknown builtin tokenizer {name!r}; known: {BUILTIN_TOKENIZERS}")
+
+
+@ProcessorStepRegistry.register(name="ccvla_tokenizer_processor")
+@dataclass
+class CCVLATokenizerProcessorStep(TokenizerProcessorStep):
+    """lerobot's tokenizer step that also accepts ``tokenizer_name="builtin:byt5"`` (file-free)."""
+
+    def __post_init__(self) -> None:
+        if self.tokenizer is None and str(self.tokenizer_name).startswith("builtin:"):
+            self.input_tokenizer = build_builtin_tokenizer(str(self.tokenizer_name))
+            return
+        super().__post_init__()
+
+
+def _axis_floor(axis: str, force_floor: float, torque_floor: float) -> float:
+    return force_floor if axis.startswith("f") else torque_floor
+
+
+@ProcessorStepRegistry.register(name="ccvla_split_state")
+@dataclass
+class CCVLASplitStateProcessorStep(ObservationProcessorStep):
+    """Split ``observation.state`` by names into proprio ``(B, 13)`` and history ``(B, h, 6)``; normalise both.
+
+    Args:
+        state_names: names of the incoming ``observation.state`` (from the dataset features).
+        history_len: ``h``; must match the ``wrench_history.*`` names.
+        force_scale_floor / torque_scale_floor / pose_scale_floor: lower bounds of the scale (N, N·m, m|rad).
+        clip_sigma: normalised values are clipped to ``[-clip_sigma, clip_sigma]``.
+        stats: dataset statistics (``{"observation.state": {"mean", "std"}}``), per element;
+            not part of the saved config (the derived tensors are saved as the step's state).
+    """
+
+    state_names: list[str] | None = None
+    history_len: int = schema.DEFAULT_HISTORY_LEN
+    force_scale_floor: float = 2.0
+    torque_scale_floor: float = 0.2
+    pose_scale_floor: float = 1e-3
+    clip_sigma: float = 10.0
+    stats: dict[str, dict[str, Any]] | None = field(default=None, repr=False)
+    _norm: dict[str, torch.Tensor] = field(default_factory=dict, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if not self.state_names:
+            raise ValueError(
+                "ccvla_split_state needs the names of observation.state (lerobot_ccvla.schema.state_names(h)); "
+                "the policy config has no state_feature_names. Train on a dataset whose observation.state "
+                "feature has names, or set --policy.state_feature_names."
+            )
+        self.state_names = [str(n) for n in self.state_names]
+        proprio_idx, hist_idx = schema.state_indices(self.state_names, self.history_len)
+        self._proprio_idx = torch.as_tensor(proprio_idx)
+        self._hist_idx = torch.as_tensor(hist_idx)
+        self._cache: dict[tuple[torch.device, torch.dtype], tuple[torch.Tensor, ...]] = {}
+        state_stats = (self.stats or {}).get(OBS_STATE)
+        if state_stats is not None and "mean" in state_stats and "std" in state_stats:
+            self._norm = self._derive_norm(state_stats["mean"], state_stats["std"])
+
+    def _derive_norm(self, mean: Any, std: Any) -> dict[str, torch.Tensor]:
+        mean = np.asarray(torch.as_tensor(mean).double().cpu(), dtype=np.float64).reshape(-1)
+        std = np.asarray(torch.as_tensor(std).double().cpu(), dtype=np.float64).reshape(-1)
+        if mean.shape[0] != len(self.state_names) or std.shape[0] != len(self.state_names):
+            raise ValueError(
+                f"observation.state stats have {mean.shape[0]} entries but the state has "
+                f"{len(self.state_names)} names"
+            )
+        p_idx, h_idx = self._proprio_idx.numpy(), self._hist_idx.numpy()
+        floors = []
+        for name in schema.PROPRIO_NAMES:
+            if name.startswith("wrench."):
+                floors.append(_axis_floor(name.split(".")[1], self.force_scale_floor, self.torque_scale_floor))
+            else:
+                floors.append(self.pose_scale_floor)
+        p_mean, p_scale = mean[p_idx], np.maximum(std[p_idx], np.asarray(floors))
+        h_mean_k = mean[h_idx].reshape(self.history_len, 6)
+        h_std_k = std[h_idx].reshape(self.history_len, 6)
+        h_mean = h_mean_k.mean(axis=0)  # pooled over the h entries: same signal at different lags
+        h_var = (h_std_k**2 + (h_mean_k - h_mean) ** 2).mean(axis=0)
+        h_floor = np.asarray([_axis_floor(a, self.force_scale_floor, self.torque_scale_floor) for a in schema.AXES])
+        h_scale = np.maximum(np.sqrt(h_var), h_floor)
+        return {
+            "proprio_mean": torch.tensor(p_mean, dtype=torch.float32),
+            "proprio_scale": torch.tensor(p_scale, dtype=torch.float32),
+            "history_mean": torch.tensor(h_mean, dtype=torch.float32),
+            "history_scale": torch.tensor(h_scale, dtype=torch.float32),
+        }
+
+    def _tensors(self, device: torch.device, dtype: torch.dtype) -> tuple[torch.Tensor, ...]:
+        key = (device, dtype)
+        if key not in self._cache:
+            if not self._norm:
+                raise ValueError(
+                    "ccvla_split_state has no normalisation statistics: build the processors with "
+                    "dataset_stats (lerobot-train does) or load them from a checkpoint"
+                )
+            n = self._norm
+            self._cache[key] = (
+                self._proprio_idx.to(device),
+                self._hist_idx.to(device),
+                *(n[k].to(device=device, dtype=dtype) for k in ("proprio_mean", "proprio_scale")),
+                *(n[k].to(device=device, dtype=dtype) for k in ("history_mean", "history_scale")),
+            )
+        return self._cache[key]
+
+    def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
+        """``observation.state`` ``(B, D)`` → ``observation.state`` ``(B, 13)`` + ``observation.wrench_history`` ``(B, h, 6)``."""
+        state = observation.get(OBS_STATE)
+        if state is None:
+            raise ValueError("ccvla_split_state: the observation has no 'observation.state'")
+        state = torch.as_tensor(state)
+        if not state.is_floating_point():
+            state = state.float()
+        if state.shape[-1] != len(self.state_names):
+            raise ValueError(
+                f"ccvla_split_state: observation.state has {state.shape[-1]} entries, expected "
+                f"{len(self.state_names)} (pose, gripper, wrench and a {self.history_len}-step wrench history)"
+            )
+        p_idx, h_idx, p_mean, p_scale, h_mean, h_scale = self._tensors(state.device, state.dtype)
+        proprio = ((state.index_select(-1, p_idx) - p_mean) / p_scale).clamp(-self.clip_sigma, self.clip_sigma)
+        hist = state.index_select(-1, h_idx).reshape(*state.shape[:-1], self.history_len, 6)
+        hist = ((hist - h_mean) / h_scale).clamp(-self.clip_sigma, self.clip_sigma)
+        observation = dict(observation)
+        observation[OBS_STATE] = proprio
+        observation[OBS_WRENCH_HISTORY] = hist
+        return observation
+
+    def get_config(self) -> dict[str, Any]:
+        return {
+            "state_names": list(self.state_names),
+            "history_len": self.history_len,
+            "force_scale_floor": self.force_scale_floor,
+            "torque_scale_floor": self.torque_scale_floor,
+            "pose_scale_floor": self.pose_scale_floor,
+            "clip_sigma": self.clip_sigma,
+        }
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        return {k: v.clone() for k, v in self._norm.items()}
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        self._norm = {k: torch.as_tensor(v, dtype=torch.float32).cpu() for k, v in state.items()}
+        self._cache = {}
+
+    def transform_features(
+        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
+    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
+        obs = features.get(PipelineFeatureType.OBSERVATION)
+        if obs is not None and OBS_STATE in obs:
+            obs[OBS_STATE] = PolicyFeature(type=FeatureType.STATE, shape=(schema.PROPRIO_DIM,))
+            obs[OBS_WRENCH_HISTORY] = PolicyFeature(type=FeatureType.STATE, shape=(self.history_len, 6))
+        return features
+
+
+def make_ccvla_pre_post_processors(
+    config: CCVLAConfig,
+    dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None,
+) -> tuple[
+    PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
+    PolicyProcessorPipeline[PolicyAction, PolicyAction],
+]:
+    """Build CC-VLA's pre/post-processors (lerobot's default steps + tokenizer + ``ccvla_split_state``)."""
+    steps = make_default_policy_processor_steps(config, dataset_stats)
+    input_steps: list[ProcessorStep] = [
+        steps.rename_observations,
+        steps.add_batch_dim,
+        Pi0NewLineProcessor(),
+        CCVLATokenizerProcessorStep(
+            tokenizer_name=config.tokenizer_name,
+            max_length=config.tokenizer_max_length,
+            padding_side="right",
+            padding="max_length",
+        ),
+        steps.to_device,
+        CCVLASplitStateProcessorStep(
+            state_names=config.state_feature_names,
+            history_len=config.history_len,
+            force_scale_floor=config.force_scale_floor,
+            torque_scale_floor=config.torque_scale_floor,
+            pose_scale_floor=config.pose_scale_floor,
+            clip_sigma=config.state_clip_sigma,
+            stats=dataset_stats,
+        ),
+        steps.normalize,
+    ]
+    output_steps: list[ProcessorStep] = [steps.unnormalize, steps.to_cpu]
+    return make_policy_processor_pipelines(input_steps=input_steps, output_steps=output_steps)

@@ -1,0 +1,128 @@
+"""Test helpers for the CC-VLA policy: small LeRobotDatasets with the DESIGN.md §4 schema, and a
+synthetic "force history decides the action" task for the learning test.
+
+Schema: ``observation.images.{front,wrist}`` (HWC uint8), ``observation.state`` (float32, named by
+:func:`lerobot_ccvla.schema.state_names`), ``action`` (float32, 13, :data:`schema.ACTION_NAMES`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from lerobot_ccvla import schema
+
+TASK = "press the button"
+
+
+def dataset_features(image_size: int = 32, history_len: int = 10, use_videos: bool = True) -> dict[str, Any]:
+    """LeRobotDataset features of the DESIGN schema."""
+    img = {"dtype": "video" if use_videos else "image", "shape": (image_size, image_size, 3),
+           "names": ["height", "width", "channels"]}
+    names = list(schema.state_names(history_len))
+    return {
+        **{f"{schema.IMAGE_KEY_PREFIX}{cam}": dict(img) for cam in schema.CAMERA_NAMES},
+        schema.STATE_KEY: {"dtype": "float32", "shape": (len(names),), "names": names},
+        schema.ACTION_KEY: {"dtype": "float32", "shape": (schema.ACTION_DIM,), "names": list(schema.ACTION_NAMES)},
+    }
+
+
+def _episode(rng: np.random.Generator, n_frames: int, history_len: int, image_size: int) -> list[dict]:
+    """One synthetic pressing episode: the tool moves down, contact force ramps up, then holds."""
+    t = np.arange(n_frames + 1) / schema.DEFAULT_FPS
+    z = 0.30 - 0.01 * t + 0.002 * rng.standard_normal()
+    fz = np.clip(25.0 * (t - t[n_frames // 2]), 0.0, None) + rng.normal(0, 0.3, t.shape)
+    wrench = np.zeros((n_frames + 1, 6))
+    wrench[:, 2] = fz
+    wrench[:, 3:] = rng.normal(0, 0.01, (n_frames + 1, 3))
+    frames = []
+    for i in range(n_frames):
+        pose = np.array([0.4, 0.0, z[i], 0.0, 0.0, 0.0])
+        grip = np.array([0.04])
+        hist = np.stack([wrench[max(0, i - history_len + 1 + k)] for k in range(history_len)])
+        state = np.concatenate([pose, grip, wrench[i], hist.reshape(-1)]).astype(np.float32)
+        action = np.concatenate([[0.4, 0.0, z[i + 1], 0.0, 0.0, 0.0], grip, wrench[i + 1]]).astype(np.float32)
+        shade = int(np.clip(80 + 400 * (0.30 - z[i]), 0, 255))
+        front = np.full((image_size, image_size, 3), shade, dtype=np.uint8)
+        wrist = rng.integers(0, 255, (image_size, image_size, 3), dtype=np.uint8)
+        frames.append({
+            "observation.images.front": front,
+            "observation.images.wrist": wrist,
+            schema.STATE_KEY: state,
+            schema.ACTION_KEY: action,
+            "task": TASK,
+        })
+    return frames
+
+
+def write_dataset(
+    root: Path,
+    *,
+    n_episodes: int = 2,
+    n_frames: int = 20,
+    image_size: int = 32,
+    history_len: int = 10,
+    use_videos: bool = True,
+    seed: int = 0,
+    repo_id: str = "local/ccvla_test",
+) -> Path:
+    """Write a finalized LeRobotDataset (fps 10, the DESIGN schema) under ``root``; returns ``root``."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    rng = np.random.default_rng(seed)
+    ds = LeRobotDataset.create(
+        repo_id=repo_id,
+        fps=schema.DEFAULT_FPS,
+        features=dataset_features(image_size, history_len, use_videos),
+        root=root,
+        robot_type="ccvla_ur5e_sim",
+        use_videos=use_videos,
+    )
+    for _ in range(n_episodes):
+        for frame in _episode(rng, n_frames, history_len, image_size):
+            ds.add_frame(frame)
+        ds.save_episode()
+    ds.finalize()
+    return Path(root)
+
+
+def stats_from_arrays(**arrays: np.ndarray) -> dict[str, dict[str, torch.Tensor]]:
+    """Per-element mean/std/min/max of ``(N, D)`` arrays, in the dataset-stats layout."""
+    out = {}
+    for key, arr in arrays.items():
+        arr = np.asarray(arr, dtype=np.float64).reshape(-1, arr.shape[-1])
+        out[key] = {name: torch.tensor(fn(arr, axis=0), dtype=torch.float32)
+                    for name, fn in (("mean", np.mean), ("std", np.std), ("min", np.min), ("max", np.max))}
+    return out
+
+
+def history_task(n: int, history_len: int = 10, chunk: int = 4, image_size: int = 32, seed: int = 0) -> dict:
+    """Synthetic task where only the *history* decides the action.
+
+    Each sample's force history either rises (0 → 20 N) or falls (40 → 20 N) in ``fz``; images,
+    pose, gripper and the *current* wrench (20 N) are identical for both classes. The action chunk's
+    gripper is 0.08 m (rose) or 0.0 m (fell) and its wrench fz is +30 N or −10 N; pose is constant.
+    Returns raw (un-normalised) arrays: ``state (n, 13+6h)``, ``action (n, chunk, 13)``, ``label (n,)``,
+    ``front``/``wrist`` ``(n, 3, S, S)`` float in [0, 1].
+    """
+    rng = np.random.default_rng(seed)
+    label = rng.integers(0, 2, n)
+    ramp = np.linspace(0.0, 1.0, history_len)
+    hist = np.zeros((n, history_len, 6))
+    hist[:, :, 2] = np.where(label[:, None] == 1, 20.0 * ramp, 40.0 - 20.0 * ramp)
+    hist += rng.normal(0, 0.2, hist.shape)
+    proprio = np.zeros((n, 13))
+    proprio[:, :6] = [0.4, 0.0, 0.2, 0.0, 0.0, 0.0]
+    proprio[:, 6] = 0.04
+    proprio[:, 9] = 20.0
+    state = np.concatenate([proprio, hist.reshape(n, -1)], axis=1)
+    action = np.zeros((n, chunk, 13))
+    action[..., :6] = proprio[:, None, :6]
+    action[..., 6] = np.where(label == 1, 0.08, 0.0)[:, None]
+    action[..., 9] = np.where(label == 1, 30.0, -10.0)[:, None]
+    img = np.full((n, 3, image_size, image_size), 0.5)
+    return {"state": state.astype(np.float32), "action": action.astype(np.float32), "label": label,
+            "front": img.astype(np.float32), "wrist": img.astype(np.float32)}
