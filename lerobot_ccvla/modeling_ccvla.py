@@ -265,7 +265,11 @@ class CCVLAPolicy(PI0Policy):
             allow_partial: if False (loading a ccvla checkpoint), any missing/unexpected/mismatched key raises.
         """
         raw = load_file(str(self._resolve_weights(source, **hub_kwargs)))
-        fixed = self._fix_pytorch_state_dict_keys(raw, self.config)
+        logging.disable(logging.WARNING)  # pi0's key fixer warns about every patch-embedding key
+        try:
+            fixed = self._fix_pytorch_state_dict_keys(raw, self.config)
+        finally:
+            logging.disable(logging.NOTSET)
         incoming = {k if k.startswith("model.") else f"model.{k}": v for k, v in fixed.items()}
         own = self.state_dict()
         report = LoadReport(source=str(source))

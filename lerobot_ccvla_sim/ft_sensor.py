@@ -48,64 +48,83 @@ class FTSensor:
         self.data = data
         fs = model.sensor("ft_force")
         ts = model.sensor("ft_torque")
-        self._f_adr = int(model.sensor_adr[fs.id])
-        self._t_adr = int(model.sensor_adr[ts.id])
-        self._site = model.site("ft_site").id
-        self._tcp = model.site("tcp").id
-        self._body = model.body("ft_body").id
-        self.mass = float(model.body_subtreemass[self._body])
-        self._mg = self.mass * np.asarray(model.opt.gravity, dtype=float)  # (3,) weight vector, N
+        f_adr = int(model.sensor_adr[fs.id])
+        t_adr = int(model.sensor_adr[ts.id])
+        site = model.site("ft_site").id
+        body = model.body("ft_body").id
+        self.mass = float(model.body_subtreemass[body])
+        self._mg = (self.mass * np.asarray(model.opt.gravity, dtype=float)).tolist()  # weight vector, N
+        # Views into the live data buffers (stable for the MjData's lifetime); read as floats each step.
+        self._force = data.sensordata[f_adr : f_adr + 3]
+        self._torque = data.sensordata[t_adr : t_adr + 3]
+        self._rot = data.site_xmat[site]
+        self._p_site = data.site_xpos[site]
+        self._p_tcp = data.site_xpos[model.site("tcp").id]
+        self._com = data.subtree_com[body]
         dt = float(model.opt.timestep)
         self._alpha = 1.0 - math.exp(-2.0 * math.pi * lpf_hz * dt) if lpf_hz > 0 else 1.0
         self._noise_scale = np.array([noise_std] * 3 + [torque_noise_std] * 3)
         self._noisy = bool(noise_std > 0 or torque_noise_std > 0)
         self._rng = np.random.default_rng(seed)
-        self._noise = np.zeros((0, 6))
+        self._noise: list[list[float]] = []
         self._noise_i = 0
-        self.offset = np.zeros(6)
-        self.raw = np.zeros(6)  # last tared, noisy, unfiltered reading
-        self.filtered = np.zeros(6)  # last tared, noisy, filtered reading
-        self._w = np.empty(6)
+        self.offset = [0.0] * 6
+        self.raw = [0.0] * 6  # last tared, noisy, unfiltered reading
+        self.filtered = [0.0] * 6  # last tared, noisy, filtered reading
 
     def seed(self, seed: int) -> None:
         """Restart the noise generator from ``seed``."""
         self._rng = np.random.default_rng(seed)
         self._noise_i = len(self._noise)
 
-    def compensated(self) -> np.ndarray:
-        """(6,) environment wrench on the tool from the current sensor data: base frame, torque about the TCP,
-        weight removed, not tared, no noise, not filtered. Returns an internal buffer (copy to keep it)."""
-        d = self.data
-        sd = d.sensordata
-        rot = d.site_xmat[self._site].reshape(3, 3)
-        p_site = d.site_xpos[self._site]
-        w = self._w
-        force = -(rot @ sd[self._f_adr : self._f_adr + 3]) - self._mg
-        torque = -(rot @ sd[self._t_adr : self._t_adr + 3]) - np.cross(d.subtree_com[self._body] - p_site, self._mg)
-        w[:3] = force
-        w[3:] = torque - np.cross(d.site_xpos[self._tcp] - p_site, force)
-        return w
+    def compensated(self) -> list[float]:
+        """Environment wrench on the tool (6 floats) from the current sensor data: base frame, torque about
+        the TCP, weight removed; not tared, no noise, not filtered. Plain-float math: numpy calls on
+        3-vectors would cost more than the whole physics step."""
+        f0, f1, f2 = self._force.tolist()
+        t0, t1, t2 = self._torque.tolist()
+        r0, r1, r2, r3, r4, r5, r6, r7, r8 = self._rot.tolist()
+        px, py, pz = self._p_site.tolist()
+        gx, gy, gz = self._mg
+        fx = -(r0 * f0 + r1 * f1 + r2 * f2) - gx
+        fy = -(r3 * f0 + r4 * f1 + r5 * f2) - gy
+        fz = -(r6 * f0 + r7 * f1 + r8 * f2) - gz
+        cx, cy, cz = self._com.tolist()
+        cx, cy, cz = cx - px, cy - py, cz - pz
+        tx = -(r0 * t0 + r1 * t1 + r2 * t2) - (cy * gz - cz * gy)
+        ty = -(r3 * t0 + r4 * t1 + r5 * t2) - (cz * gx - cx * gz)
+        tz = -(r6 * t0 + r7 * t1 + r8 * t2) - (cx * gy - cy * gx)
+        qx, qy, qz = self._p_tcp.tolist()
+        qx, qy, qz = qx - px, qy - py, qz - pz
+        return [
+            fx,
+            fy,
+            fz,
+            tx - (qy * fz - qz * fy),
+            ty - (qz * fx - qx * fz),
+            tz - (qx * fy - qy * fx),
+        ]
 
     def update(self) -> None:
         """Advance the pipeline by one physics step (call after every ``mj_step``)."""
-        w = self.compensated()
-        w -= self.offset
+        w = [a - b for a, b in zip(self.compensated(), self.offset, strict=True)]
         if self._noisy:
             if self._noise_i >= len(self._noise):
-                self._noise = self._rng.standard_normal((_NOISE_BLOCK, 6)) * self._noise_scale
+                self._noise = (self._rng.standard_normal((_NOISE_BLOCK, 6)) * self._noise_scale).tolist()
                 self._noise_i = 0
-            w += self._noise[self._noise_i]
+            w = [a + b for a, b in zip(w, self._noise[self._noise_i], strict=True)]
             self._noise_i += 1
-        self.raw[:] = w
-        self.filtered += self._alpha * (w - self.filtered)
+        self.raw = w
+        al = self._alpha
+        self.filtered = [y + al * (x - y) for x, y in zip(w, self.filtered, strict=True)]
 
     def tare(self) -> None:
         """Zero the sensor on the current state; the filter restarts at zero."""
-        self.offset[:] = self.compensated()
-        self.raw[:] = 0.0
-        self.filtered[:] = 0.0
+        self.offset = self.compensated()
+        self.raw = [0.0] * 6
+        self.filtered = [0.0] * 6
 
     def reset_filter(self) -> None:
         """Restart the filter at the current (tared, noise-free) value instead of at zero."""
-        self.raw[:] = self.compensated() - self.offset
-        self.filtered[:] = self.raw
+        self.raw = [a - b for a, b in zip(self.compensated(), self.offset, strict=True)]
+        self.filtered = list(self.raw)

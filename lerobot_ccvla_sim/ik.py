@@ -112,7 +112,7 @@ class ArmKinematics:
         return self._jac
 
     def pose_error(self, pos: np.ndarray, quat: np.ndarray) -> np.ndarray:
-        """(6,) error (target − current): position (m) then rotation vector (rad), base frame (internal buffer)."""
+        """(6,) error (target − current): position (m), rotation vector (rad), base frame; internal buffer."""
         err = self._err
         np.subtract(pos, self._site_pos, out=err[:3])
         mujoco.mju_mat2Quat(self._quat, self._site_mat)
@@ -122,12 +122,17 @@ class ArmKinematics:
         return err
 
     def dls_step(
-        self, q: np.ndarray, pos: np.ndarray, quat: np.ndarray, damping: float, twist: np.ndarray | None = None
+        self,
+        q: np.ndarray,
+        pos: np.ndarray,
+        quat: np.ndarray,
+        damping: float,
+        twist: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray | None]:
         """One DLS iteration from ``q`` (6,): returns (q_new (6,), q̇ (6,) for ``twist`` or None).
 
-        ``dq = Jᵀ (J Jᵀ + damping·I)⁻¹ e`` with e the pose error; the optional twist (6,) (m/s, rad/s) is mapped
-        by the same damped inverse, which gives the joint-velocity feed-forward. ``quat`` must be unit.
+        ``dq = Jᵀ (J Jᵀ + damping·I)⁻¹ e`` with e the pose error; the optional twist (6,) (m/s, rad/s) is
+        mapped by the same damped inverse, which gives the joint-velocity feed-forward. ``quat`` must be unit.
         """
         self.set_q(q)
         err = self.pose_error(pos, quat)

@@ -1,4 +1,4 @@
-"""Offscreen camera rendering: one lazily created ``mujoco.Renderer`` per image size, reused, closed explicitly.
+"""Offscreen camera rendering: one lazily made ``mujoco.Renderer`` per image size, reused, closed explicitly.
 
 Set ``MUJOCO_GL`` (``egl`` headless) before the first ``import mujoco`` in the process; the package's
 ``__init__`` does it. Shadows are off and MSAA is 0 in the scene XML, which makes CPU rendering ~50× cheaper.
@@ -36,7 +36,9 @@ class CameraRenderer:
             self._renderers[key] = r
         return r
 
-    def render(self, data: mujoco.MjData, cameras: tuple[str, ...], height: int, width: int) -> dict[str, np.ndarray]:
+    def render(
+        self, data: mujoco.MjData, cameras: tuple[str, ...], height: int, width: int
+    ) -> dict[str, np.ndarray]:
         """{camera name: (height, width, 3) uint8} for the current state of ``data``."""
         r = self._get(height, width)
         out = {}

@@ -6,9 +6,10 @@ exerts on the tool, base frame, torque about the TCP, tared, weight removed.
 
 Arm actuation follows UR's ``servoj`` at 500 Hz: every physics step ``command_pose`` runs 1–2 warm-started
 DLS IK iterations on a private ``MjData`` (kinematic, from the previous joint command), clamps the joint
-speed, and writes the joint position targets plus a velocity feed-forward torque ``(kv + b)·q̇_cmd`` that
-cancels the servo's and the joint's viscous lag. Every joint and actuator is addressed by name, so task
-joints added by a ``scene_hook`` never shift the arm's indices.
+speed, and writes the joint position targets with a velocity feed-forward ``(kv + b)·q̇_cmd`` folded into the
+servo's set-point (so it stays inside the actuator's torque limits); it cancels the servo's and the joint's
+viscous lag. ``data.qfrc_applied`` is left to the tasks. Every joint and actuator is addressed by name, so
+task joints added by a ``scene_hook`` never shift the arm's indices.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import numpy as np
 
 from lerobot_ccvla import schema
 from lerobot_ccvla_sim.ft_sensor import FTSensor
-from lerobot_ccvla_sim.ik import ARM_JOINTS, ArmKinematics, as_vec, normalize_quat
+from lerobot_ccvla_sim.ik import ARM_JOINTS, ArmKinematics, _index, as_vec
 from lerobot_ccvla_sim.rendering import CameraRenderer
 
 SCENE_XML = Path(__file__).parent / "assets" / "ur5e_scene.xml"
@@ -40,7 +41,7 @@ _BIG_JOINTS = ARM_JOINTS[:3]
 
 @dataclass
 class SimConfig:
-    """Settings of :class:`UR5eSim`. Physics (dt 2 ms, implicitfast, elliptic cone, Newton) is fixed by the XML."""
+    """Physics (dt 2 ms, implicitfast, elliptic cone, Newton) is set by the XML."""
 
     image_size: int = 96  # square camera images, pixels (H = W)
     cameras: tuple[str, ...] = schema.CAMERA_NAMES  # cameras returned by render(), in this order
@@ -53,7 +54,7 @@ class SimConfig:
     servo_dampratio: float = 1.0  # servo damping as a ratio of critical (kv resolved at compile time)
     velocity_ff: bool = True  # add (kv + joint damping)·q̇_cmd so the servo tracks without viscous lag
     joint_speed_limit: float = math.pi  # rad/s, clamp on the commanded joint speed (UR5e: 180°/s)
-    ik_iterations: int = 2  # DLS iterations per command_pose (servoJ path, warm-started)
+    ik_iterations: int = 1  # DLS iterations per command_pose (warm-started; 2 tracks the same, costs more)
     ik_damping: float = 1e-3  # DLS damping added to the diagonal of J Jᵀ
     settle_steps: int = 100  # physics steps run by reset() before taring (0.2 s)
     seed: int = 0  # seed of the F/T noise generator
@@ -65,18 +66,26 @@ class SimConfig:
         if not self.cameras or len(set(self.cameras)) != len(self.cameras):
             raise ValueError(f"cameras must be a non-empty tuple of distinct names, got {self.cameras!r}")
         if not isinstance(self.offscreen_size, int) or self.offscreen_size < 0:
-            raise ValueError(f"offscreen_size must be an int >= 0 (0 = image_size), got {self.offscreen_size!r}")
+            raise ValueError(
+                f"offscreen_size must be an int >= 0 (0 = image_size), got {self.offscreen_size!r}"
+            )
         if not self.ft_noise_std >= 0:
             raise ValueError(f"ft_noise_std must be >= 0 N, got {self.ft_noise_std!r}")
         if self.ft_torque_noise_std is not None and not self.ft_torque_noise_std >= 0:
-            raise ValueError(f"ft_torque_noise_std must be >= 0 N·m or None, got {self.ft_torque_noise_std!r}")
+            raise ValueError(
+                f"ft_torque_noise_std must be >= 0 N·m or None, got {self.ft_torque_noise_std!r}"
+            )
         if not 0 <= self.ft_lpf_hz <= 250:
-            raise ValueError(f"ft_lpf_hz must be in [0, 250] Hz (0 = off; 250 = Nyquist at 500 Hz), got {self.ft_lpf_hz}")
+            raise ValueError(
+                f"ft_lpf_hz must be in [0, 250] Hz (0 = off; 250 = Nyquist at 500 Hz), got {self.ft_lpf_hz}"
+            )
         for name in ("kp_shoulder_elbow", "kp_wrist", "servo_dampratio", "joint_speed_limit", "ik_damping"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
         if not isinstance(self.ik_iterations, int) or not 1 <= self.ik_iterations <= 10:
-            raise ValueError(f"ik_iterations must be an int in [1, 10] (1–2 is servoJ-like), got {self.ik_iterations!r}")
+            raise ValueError(
+                f"ik_iterations must be an int in [1, 10] (1–2 is servoJ-like), got {self.ik_iterations!r}"
+            )
         if not isinstance(self.settle_steps, int) or self.settle_steps < 0:
             raise ValueError(f"settle_steps must be an int >= 0, got {self.settle_steps!r}")
         if not isinstance(self.seed, int):
@@ -94,13 +103,6 @@ def _subtree_bodies(model: mujoco.MjModel, root: int) -> list[int]:
     return out
 
 
-def _index(adrs: list[int]) -> slice | np.ndarray:
-    """A slice when the addresses are contiguous (cheaper indexing), else an index array."""
-    if all(b == a + 1 for a, b in zip(adrs, adrs[1:], strict=False)):
-        return slice(adrs[0], adrs[-1] + 1)
-    return np.array(adrs)
-
-
 class UR5eSim:
     """UR5e + wrist F/T + parallel gripper + cameras in MuJoCo, stepped at dt = 2 ms.
 
@@ -113,7 +115,9 @@ class UR5eSim:
 
     HOME_Q = HOME_Q
 
-    def __init__(self, config: SimConfig | None = None, scene_hook: Callable[[mujoco.MjSpec], None] | None = None):
+    def __init__(
+        self, config: SimConfig | None = None, scene_hook: Callable[[mujoco.MjSpec], None] | None = None
+    ):
         self.config = cfg = config if config is not None else SimConfig()
         spec = mujoco.MjSpec.from_file(str(SCENE_XML))
         for name in ARM_JOINTS:
@@ -132,7 +136,11 @@ class UR5eSim:
         self.data = d = mujoco.MjData(m)
         missing = [c for c in cfg.cameras if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, c) < 0]
         if missing:
-            raise ValueError(f"cameras {missing} are not in the scene; available: {[m.camera(i).name for i in range(m.ncam)]}")
+            have = [m.camera(i).name for i in range(m.ncam)]
+            raise ValueError(
+                f"cameras {missing} are not in the scene; available: {have}; "
+                f"set SimConfig.cameras or add them in the scene_hook"
+            )
         self.dt = float(m.opt.timestep)
 
         jids = [m.joint(n).id for n in ARM_JOINTS]
@@ -145,18 +153,25 @@ class UR5eSim:
         self.q_lo = m.jnt_range[jids, 0].copy()
         self.q_hi = m.jnt_range[jids, 1].copy()
         kv = -m.actuator_biasprm[self._arm_act, 2]
-        self._ff_gain = kv + m.dof_damping[self._arm_dof] if cfg.velocity_ff else np.zeros(6)
+        kp = m.actuator_gainprm[self._arm_act, 0]
+        ff_gain = (kv + m.dof_damping[self._arm_dof]) / kp if cfg.velocity_ff else np.zeros(6)  # s
+        self._ff_gain_list = ff_gain.tolist()
+        self._q_lo_list = self.q_lo.tolist()
+        self._q_hi_list = self.q_hi.tolist()
         self._vmax = cfg.joint_speed_limit
         self._dq_max = cfg.joint_speed_limit * self.dt
 
         self.kin = ArmKinematics(m, "tcp")
         ft_body = m.body("ft_body").id
         self._tool_bodies = _subtree_bodies(m, ft_body)
-        self._tool_geoms = frozenset(int(g) for g in range(m.ngeom) if int(m.geom_bodyid[g]) in self._tool_bodies)
+        self._tool_geoms = frozenset(
+            int(g) for g in range(m.ngeom) if int(m.geom_bodyid[g]) in self._tool_bodies
+        )
         tnoise = cfg.ft_noise_std * 0.01 if cfg.ft_torque_noise_std is None else cfg.ft_torque_noise_std
         self._ft = FTSensor(m, d, cfg.ft_noise_std, tnoise, cfg.ft_lpf_hz, cfg.seed)
 
         self._q_cmd = HOME_Q.copy()
+        self._q_cmd_list = HOME_Q.tolist()
         self._ff_active = False
         self._quat = np.empty(4)
         self._vel6 = np.empty(6)
@@ -217,7 +232,7 @@ class UR5eSim:
         iterations: int = 50,
         tol: float = 1e-6,
     ) -> np.ndarray:
-        """Joint angles (6,) rad that put the TCP at (pos (3,) m, quat (4,) wxyz); from ``q_init`` (default HOME_Q).
+        """Joint angles (6,) rad putting the TCP at (pos (3,) m, quat (4,) wxyz), from ``q_init`` (or HOME_Q).
 
         Raises:
             ValueError: if the pose is not reached within ``tol`` after ``iterations`` DLS steps.
@@ -243,7 +258,9 @@ class UR5eSim:
         """
         q = HOME_Q.copy() if q_arm is None else as_vec(q_arm, 6, "q_arm")
         if np.any(q < self.q_lo) or np.any(q > self.q_hi):
-            raise ValueError(f"q_arm {q.tolist()} is outside the joint limits [{self.q_lo.tolist()}, {self.q_hi.tolist()}]")
+            raise ValueError(
+                f"q_arm {q.tolist()} is outside the joint limits [{self.q_lo.tolist()}, {self.q_hi.tolist()}]"
+            )
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         d.qpos[self._arm_qadr] = q
@@ -252,6 +269,7 @@ class UR5eSim:
         for adr in self._finger_qadr:
             d.qpos[adr] = half
         self._q_cmd = q.copy()
+        self._q_cmd_list = q.tolist()
         self._ff_active = False
         if seed is not None:
             self._ft.seed(seed)
@@ -275,62 +293,72 @@ class UR5eSim:
         return half
 
     def command_gripper(self, width: float) -> None:
-        """Set the gripper target opening, m (clipped to 0 … 0.084); the finger servo is force-limited to 40 N."""
+        """Set the gripper target opening, m (clipped to 0 … 0.084); the finger servo is limited to 40 N."""
         self._gripper_ctrl(width)
 
     def command_joints(self, q: np.ndarray, qd: np.ndarray | None = None) -> None:
-        """Joint-space servo command: targets ``q`` (6,) rad (speed-clamped) and optional velocity ``qd`` (6,) rad/s
-        feed-forward. Use it for large reorientations; the IK warm start follows it."""
+        """Joint-space servo command: targets ``q`` (6,) rad (speed-clamped), optional feed-forward velocity
+        ``qd`` (6,) rad/s. Use it for large reorientations; the IK warm start follows it."""
         q = as_vec(q, 6, "q")
         self._write_cmd(q, None if qd is None else as_vec(qd, 6, "qd"))
 
     def command_pose(self, pos: np.ndarray, quat: np.ndarray, twist: np.ndarray | None = None) -> None:
-        """servoJ path: TCP target (pos (3,) m, quat (4,) wxyz), optional feed-forward twist (6,) (m/s, rad/s), base frame.
+        """servoJ path: TCP target (pos (3,) m, quat (4,) wxyz), optional feed-forward twist (6,) m/s, rad/s.
 
         Runs ``config.ik_iterations`` DLS steps warm-started from the previous joint command, clamps the joint
-        speed to ``config.joint_speed_limit``, writes the position targets and the velocity feed-forward torque
-        (from ``twist`` if given, else from the change of the command). Meant to be called before every physics
-        step; the feed-forward acts on the next step only.
+        speed to ``config.joint_speed_limit``, and writes the position targets with the velocity feed-forward
+        folded in (from ``twist`` if given, else from the change of the command; see ``_write_cmd``).
+        Meant to be called before every physics step; the feed-forward acts on the next step only.
         """
         pos = np.asarray(pos, dtype=float)
         quat = np.asarray(quat, dtype=float)
         if pos.shape != (3,) or quat.shape != (4,):
-            raise ValueError(f"command_pose needs pos (3,) and quat (4,) wxyz; got {pos.shape} and {quat.shape}")
+            raise ValueError(
+                f"command_pose needs pos (3,) and quat (4,) wxyz; got {pos.shape} and {quat.shape}"
+            )
         if twist is not None:
-            twist = np.asarray(twist, dtype=float)
+            twist = np.ascontiguousarray(twist, dtype=float)
             if twist.shape != (6,):
                 raise ValueError(f"twist must be (6,) = (vx, vy, vz, wx, wy, wz); got {twist.shape}")
         qn = math.sqrt(float(quat @ quat))
-        if not (math.isfinite(float(pos.sum()) + qn) and qn > 1e-9) or (twist is not None and not math.isfinite(float(twist.sum()))):
-            raise ValueError(f"command_pose got a non-finite or zero-norm target: pos={pos}, quat={quat}, twist={twist}")
+        if not (math.isfinite(float(pos.sum()) + qn) and qn > 1e-9) or (
+            twist is not None and not math.isfinite(float(twist.sum()))
+        ):
+            raise ValueError(
+                f"command_pose got a non-finite or zero-norm target: pos={pos}, quat={quat}, twist={twist}"
+            )
         quat = quat / qn
         kin = self.kin
         q = self._q_cmd
         qd = None
         n_it = self.config.ik_iterations
         for i in range(n_it):
-            q, qd, _ = kin.dls_step(q, pos, quat, self.config.ik_damping, twist if i == n_it - 1 else None)
+            q, qd = kin.dls_step(q, pos, quat, self.config.ik_damping, twist if i == n_it - 1 else None)
         self._write_cmd(q, qd)
 
     def _write_cmd(self, q: np.ndarray, qd: np.ndarray | None) -> None:
-        prev = self._q_cmd
-        delta = q - prev
-        big = float(np.abs(delta).max())
-        if big > self._dq_max:
-            delta *= self._dq_max / big
-            if qd is not None:
-                qd = qd * (self._dq_max / big)
-        q = np.clip(prev + delta, self.q_lo, self.q_hi)
+        # Plain floats: a handful of numpy calls on 6-vectors would cost more than the physics step.
+        prev = self._q_cmd_list
+        qn = q.tolist()
+        delta = [a - b for a, b in zip(qn, prev, strict=True)]
+        big = max(abs(x) for x in delta)
+        scale = self._dq_max / big if big > self._dq_max else 1.0
+        lo, hi = self._q_lo_list, self._q_hi_list
+        qn = [min(max(p + scale * x, lo[i]), hi[i]) for i, (p, x) in enumerate(zip(prev, delta, strict=True))]
         if qd is None:
-            qd = (q - prev) / self.dt
+            inv_dt = 1.0 / self.dt
+            qdn = [(a - b) * inv_dt for a, b in zip(qn, prev, strict=True)]
         else:
-            fast = float(np.abs(qd).max())
-            if fast > self._vmax:
-                qd = qd * (self._vmax / fast)
-        self._q_cmd = q
-        d = self.data
-        d.ctrl[self._arm_act] = q
-        d.qfrc_applied[self._arm_dof] = self._ff_gain * qd
+            qdn = qd.tolist()
+            fast = max(abs(x) for x in qdn) * scale
+            s = scale * (self._vmax / fast if fast > self._vmax else 1.0)
+            qdn = [s * x for x in qdn]
+        self._q_cmd_list = qn
+        self._q_cmd = np.array(qn)
+        # Velocity feed-forward inside the servo: ctrl = q_cmd + (kv + b)/kp · q̇_cmd makes the actuator output
+        # kp(q_cmd − q) + (kv + b) q̇_cmd − kv q̇, still clamped to its torque range (UR's joint limits).
+        gains = self._ff_gain_list
+        self.data.ctrl[self._arm_act] = [q + g * v for q, g, v in zip(qn, gains, qdn, strict=True)]
         self._ff_active = True
 
     def step(self, n: int = 1) -> None:
@@ -339,19 +367,19 @@ class UR5eSim:
         for _ in range(n):
             mujoco.mj_step(m, d)
             ft.update()
-            if self._ff_active:
-                d.qfrc_applied[self._arm_dof] = 0.0
+            if self._ff_active:  # the feed-forward belongs to the step right after the command
+                d.ctrl[self._arm_act] = self._q_cmd
                 self._ff_active = False
 
     # ------------------------------------------------------------------ force / torque
     def wrench(self) -> np.ndarray:
-        """(6,) measured wrench (fx, fy, fz, tx, ty, tz) N / N·m: environment on the tool, base frame, torque about
-        the TCP, tared at reset, tool weight removed, with the configured noise and low-pass filter."""
-        return self._ft.filtered.copy()
+        """(6,) measured wrench (fx, fy, fz, tx, ty, tz) N / N·m: environment on the tool, base frame, torque
+        about the TCP, tared at reset, tool weight removed, with the configured noise and low-pass filter."""
+        return np.array(self._ft.filtered)
 
     def wrench_raw(self) -> np.ndarray:
         """(6,) like :meth:`wrench` but before the low-pass filter (noise included): for raw impact peaks."""
-        return self._ft.raw.copy()
+        return np.array(self._ft.raw)
 
     def tare(self) -> None:
         """Zero the F/T sensor now (URScript ``zero_ftsensor()``)."""
@@ -362,8 +390,9 @@ class UR5eSim:
         return set(self._tool_geoms)
 
     def contact_wrench_gt(self, geom_ids: set[int] | None = None) -> np.ndarray:
-        """(6,) ground-truth contact wrench that everything else exerts on ``geom_ids`` (default: the tool subtree),
-        from ``mj_contactForce``: base frame, N / N·m, torque about the TCP. No weight, inertia, noise or filter."""
+        """(6,) ground-truth contact wrench that everything else exerts on ``geom_ids`` (default: the tool
+        subtree), from ``mj_contactForce``: base frame, N / N·m, torque about the TCP. No weight, inertia,
+        noise or filter."""
         ids = self._tool_geoms if geom_ids is None else frozenset(int(g) for g in geom_ids)
         m, d = self.model, self.data
         total = np.zeros(6)
@@ -390,7 +419,7 @@ class UR5eSim:
 
     # ------------------------------------------------------------------ rendering
     def render(self) -> dict[str, np.ndarray]:
-        """{camera: (image_size, image_size, 3) uint8} for ``config.cameras``; one reused renderer, made lazily."""
+        """{camera: (image_size, image_size, 3) uint8} for ``config.cameras``; one renderer, made lazily."""
         return self.render_cameras(self.config.cameras, self.config.image_size, self.config.image_size)
 
     def render_cameras(self, cameras: tuple[str, ...], height: int, width: int) -> dict[str, np.ndarray]:

@@ -122,41 +122,61 @@ class Admittance:
     # -- float hot path -------------------------------------------------------------------------
     def _step(self, xd, vd, qd, wd, K, F) -> None:
         """Advance one step. xd, vd (3), qd (4), wd (3): target pose and velocity at this step;
-        K (6): stiffness; F (6): F_ext − F_d. Results in pos, quat, vel, omega, damp."""
+        K (6): stiffness; F (6): F_ext − F_d. Results in pos, quat, vel, omega, damp.
+
+        Unrolled on purpose: this runs at 500 Hz in Python and every call / list costs ~0.1 µs."""
         dt = self.dt
-        D = self.damping(K)
-        self.damp = D
-        m = self.mass
-        # ---- translation
+        sqrt = math.sqrt
+        c0, c1, c2, c3, c4, c5 = self._cm
+        n0, n1, n2, n3, n4, n5 = self._dmin
+        k0, k1, k2, k3, k4, k5 = K
+        d0, d1, d2 = c0 * sqrt(k0), c1 * sqrt(k1), c2 * sqrt(k2)
+        d3, d4, d5 = c3 * sqrt(k3), c4 * sqrt(k4), c5 * sqrt(k5)
+        d0, d1, d2 = (d0 if d0 > n0 else n0), (d1 if d1 > n1 else n1), (d2 if d2 > n2 else n2)
+        d3, d4, d5 = (d3 if d3 > n3 else n3), (d4 if d4 > n4 else n4), (d5 if d5 > n5 else n5)
+        self.damp = (d0, d1, d2, d3, d4, d5)
+        f0, f1, f2, t0, t1, t2 = F
+        m0, m1, m2 = self.mass
+        i0, i1, i2 = self.inertia
         if self.relative:
-            e, ed = self.e, self.ed
-            for i in range(3):
-                ed[i] += dt * (F[i] - D[i] * ed[i] - K[i] * e[i]) / m[i]
-                e[i] += dt * ed[i]
-            x = (xd[0] + e[0], xd[1] + e[1], xd[2] + e[2])
-        else:
-            x0, v0 = self.pos, self.vel
-            v = [v0[i] + dt * (F[i] - D[i] * v0[i] - K[i] * (x0[i] - xd[i])) / m[i] for i in range(3)]
-            x = (x0[0] + dt * v[0], x0[1] + dt * v[1], x0[2] + dt * v[2])
-        # ---- rotation
-        I = self.inertia
+            # translation on e = x − x_d
+            e0, e1, e2 = self.e
+            g0, g1, g2 = self.ed
+            g0 += dt * (f0 - d0 * g0 - k0 * e0) / m0
+            g1 += dt * (f1 - d1 * g1 - k1 * e1) / m1
+            g2 += dt * (f2 - d2 * g2 - k2 * e2) / m2
+            e0, e1, e2 = e0 + dt * g0, e1 + dt * g1, e2 + dt * g2
+            self.e = [e0, e1, e2]
+            self.ed = [g0, g1, g2]
+            x = (xd[0] + e0, xd[1] + e1, xd[2] + e2)
+            # rotation on q_e = q ⊗ q_d⁻¹
+            qw, qx, qy, qz = self.qe
+            r0, r1, r2 = _qlog(qw, qx, qy, qz)
+            u0, u1, u2 = self.we
+            u0 += dt * (t0 - d3 * u0 - k3 * r0) / i0
+            u1 += dt * (t1 - d4 * u1 - k4 * r1) / i1
+            u2 += dt * (t2 - d5 * u2 - k5 * r2) / i2
+            qe = _qmul(*_qexp(u0 * dt, u1 * dt, u2 * dt), qw, qx, qy, qz)
+            q = _qmul(*qe, *qd)
+            self._commit(x, q, xd, vd, qd, wd, None, (u0, u1, u2), qe)
+            return
+        x0, v0 = self.pos, self.vel
+        v = (
+            v0[0] + dt * (f0 - d0 * v0[0] - k0 * (x0[0] - xd[0])) / m0,
+            v0[1] + dt * (f1 - d1 * v0[1] - k1 * (x0[1] - xd[1])) / m1,
+            v0[2] + dt * (f2 - d2 * v0[2] - k2 * (x0[2] - xd[2])) / m2,
+        )
+        x = (x0[0] + dt * v[0], x0[1] + dt * v[1], x0[2] + dt * v[2])
+        q0, w0 = self.quat, self.omega
         qdw, qdx, qdy, qdz = qd
-        if self.relative:
-            qe = self.qe
-            er = _qlog(*qe)
-            we = [
-                self.we[i] + dt * (F[3 + i] - D[3 + i] * self.we[i] - K[3 + i] * er[i]) / I[i]
-                for i in range(3)
-            ]
-            qe = _qmul(*_qexp(we[0] * dt, we[1] * dt, we[2] * dt), *qe)
-            q = _qmul(*qe, qdw, qdx, qdy, qdz)
-        else:
-            q0, w0 = self.quat, self.omega
-            er = _qlog(*_qmul(*q0, qdw, -qdx, -qdy, -qdz))
-            we = [w0[i] + dt * (F[3 + i] - D[3 + i] * w0[i] - K[3 + i] * er[i]) / I[i] for i in range(3)]
-            q = _qmul(*_qexp(we[0] * dt, we[1] * dt, we[2] * dt), *q0)
-            qe = None
-        self._commit(x, q, xd, vd, qd, wd, None if self.relative else v, we, qe)
+        r0, r1, r2 = _qlog(*_qmul(*q0, qdw, -qdx, -qdy, -qdz))
+        we = (
+            w0[0] + dt * (t0 - d3 * w0[0] - k3 * r0) / i0,
+            w0[1] + dt * (t1 - d4 * w0[1] - k4 * r1) / i1,
+            w0[2] + dt * (t2 - d5 * w0[2] - k5 * r2) / i2,
+        )
+        q = _qmul(*_qexp(we[0] * dt, we[1] * dt, we[2] * dt), *q0)
+        self._commit(x, q, xd, vd, qd, wd, v, we, None)
 
     def _track(self, xd, vd, qd, wd) -> None:
         """Position mode: the reference is the target itself (then the limiter)."""
@@ -202,17 +222,21 @@ class Admittance:
                 v = lim.vel
                 self.e = [x[i] - xd[i] for i in range(3)]
                 self.ed = [v[i] - vd[i] for i in range(3)]
-            ed = self.ed
-            self.vel = lim.vel if lim is not None else (vd[0] + ed[0], vd[1] + ed[1], vd[2] + ed[2])
-            if clipped_r:
-                qe = _qmul(*q, qd[0], -qd[1], -qd[2], -qd[3])
-            rw = _qrot(*qe, *wd)
-            if clipped_r:
-                w = lim.omega
-                we = (w[0] - rw[0], w[1] - rw[1], w[2] - rw[2])
+            if lim is not None:
+                self.vel = lim.vel
+                self.omega = lim.omega
+                if clipped_r:
+                    qe = _qmul(*q, qd[0], -qd[1], -qd[2], -qd[3])
+                    rw = _qrot(*qe, *wd)
+                    w = lim.omega
+                    we = (w[0] - rw[0], w[1] - rw[1], w[2] - rw[2])
+            else:
+                ed = self.ed
+                self.vel = (vd[0] + ed[0], vd[1] + ed[1], vd[2] + ed[2])
+                rw = _qrot(*qe, *wd)
+                self.omega = (we[0] + rw[0], we[1] + rw[1], we[2] + rw[2])
             self.qe = qe
             self.we = tuple(we)
-            self.omega = lim.omega if lim is not None else (we[0] + rw[0], we[1] + rw[1], we[2] + rw[2])
         else:
             self.vel = lim.vel if clipped_t else tuple(v_abs)
             self.omega = lim.omega if clipped_r else tuple(we)

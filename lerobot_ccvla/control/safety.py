@@ -102,33 +102,54 @@ class ReferenceLimiter:
         The resulting velocity is in :attr:`vel`.
         """
         x0, y0, z0 = self.pos
-        idt = 1.0 / self.dt
-        v = [(px - x0) * idt, (py - y0) * idt, (pz - z0) * idt]
-        clipped = _limit_dv(self.vel, v, self.a_max * self.dt, self.v_max)
+        dt = self.dt
+        vx, vy, vz = (px - x0) / dt, (py - y0) / dt, (pz - z0) / dt
+        ux, uy, uz = self.vel
+        dx, dy, dz = vx - ux, vy - uy, vz - uz
+        dvm = self.a_max * dt
+        if (
+            dx * dx + dy * dy + dz * dz <= dvm * dvm
+            and vx * vx + vy * vy + vz * vz <= self.v_max * self.v_max
+        ):
+            self.pos = (px, py, pz)
+            self.vel = (vx, vy, vz)
+            return px, py, pz, False
+        v = [vx, vy, vz]
+        clipped = _limit_dv(self.vel, v, dvm, self.v_max)
         if clipped:
-            px, py, pz = x0 + v[0] * self.dt, y0 + v[1] * self.dt, z0 + v[2] * self.dt
+            px, py, pz = x0 + v[0] * dt, y0 + v[1] * dt, z0 + v[2] * dt
         self.pos = (px, py, pz)
         self.vel = (v[0], v[1], v[2])
         return px, py, pz, clipped
 
     def rotate(self, qw: float, qx: float, qy: float, qz: float) -> tuple[float, float, float, float, bool]:
-        """Limit a proposed orientation; returns the quaternion actually taken and whether it was clipped.
-
-        The resulting base-frame angular velocity is in :attr:`omega`.
-        """
+        """Limit a proposed orientation; returns the (renormalised) quaternion actually taken and whether it
+        was clipped. The resulting base-frame angular velocity is in :attr:`omega`."""
         w0, x0, y0, z0 = self.quat
-        rx, ry, rz = _qlog(*_qmul(qw, qx, qy, qz, w0, -x0, -y0, -z0))
-        idt = 1.0 / self.dt
-        w = [rx * idt, ry * idt, rz * idt]
-        clipped = _limit_dv(self.omega, w, self.alpha_max * self.dt, self.w_max)
-        if clipped:
-            dt = self.dt
-            qw, qx, qy, qz = _qmul(*_qexp(w[0] * dt, w[1] * dt, w[2] * dt), w0, x0, y0, z0)
+        dt = self.dt
+        # ω = log(q ⊗ q0⁻¹) / dt
+        rx, ry, rz = _qlog(
+            qw * w0 + qx * x0 + qy * y0 + qz * z0,
+            -qw * x0 + qx * w0 - qy * z0 + qz * y0,
+            -qw * y0 + qx * z0 + qy * w0 - qz * x0,
+            -qw * z0 - qx * y0 + qy * x0 + qz * w0,
+        )
+        wx, wy, wz = rx / dt, ry / dt, rz / dt
+        ux, uy, uz = self.omega
+        dx, dy, dz = wx - ux, wy - uy, wz - uz
+        dvm = self.alpha_max * dt
+        clipped = False
+        if dx * dx + dy * dy + dz * dz > dvm * dvm or wx * wx + wy * wy + wz * wz > self.w_max * self.w_max:
+            w = [wx, wy, wz]
+            clipped = _limit_dv(self.omega, w, dvm, self.w_max)
+            wx, wy, wz = w
+            if clipped:
+                qw, qx, qy, qz = _qmul(*_qexp(wx * dt, wy * dt, wz * dt), w0, x0, y0, z0)
         # renormalise (cheap) so round-off never accumulates over hours at 500 Hz
         n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         qw, qx, qy, qz = qw / n, qx / n, qy / n, qz / n
         self.quat = (qw, qx, qy, qz)
-        self.omega = (w[0], w[1], w[2])
+        self.omega = (wx, wy, wz)
         return qw, qx, qy, qz, clipped
 
 
@@ -147,9 +168,12 @@ class FeedForwardRamp:
 
     def reset(self) -> None:
         self.value = [0.0] * 6
+        self._settled: tuple | None = None  # the command the value has fully reached (fast path)
 
     def step(self, cmd) -> list[float]:
         """Advance one control step toward ``cmd`` (6 floats); returns the applied F_d (6 floats)."""
+        if cmd == self._settled:
+            return self.value
         if self.ramp_s == 0.0:
             self.value = [float(c) for c in cmd]
             return self.value
@@ -167,6 +191,8 @@ class FeedForwardRamp:
                 step = k * (r if r > self.ref[i] else self.ref[i])
                 v = (v + step if v + step < c else c) if c > 0.0 else (v - step if v - step > c else c)
             out[i] = v
+        if out == list(cmd):
+            self._settled = tuple(cmd)
         return out
 
 
@@ -187,9 +213,15 @@ class WrenchFilter:
 
     def step(self, w) -> list[float]:
         a = self.alpha
-        y = self.value
-        for i in range(6):
-            y[i] += a * (w[i] - y[i])
+        y0, y1, y2, y3, y4, y5 = self.value
+        self.value = y = [
+            y0 + a * (w[0] - y0),
+            y1 + a * (w[1] - y1),
+            y2 + a * (w[2] - y2),
+            y3 + a * (w[3] - y3),
+            y4 + a * (w[4] - y4),
+            y5 + a * (w[5] - y5),
+        ]
         return y
 
 

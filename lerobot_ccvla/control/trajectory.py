@@ -6,14 +6,17 @@ from the layer's **own current reference at t_start** (sampled from the previous
 arrives mid-execution blends in with no jump in value.
 
 * Position, ``interpolation="minjerk"`` (default): piecewise quintic (minimum-jerk) segments between the
-  knots with knot velocities from central differences (zero at the last knot, where the layer holds) and
-  zero knot accelerations, except the first knot, which takes the current reference's velocity *and*
-  acceleration. The path is C² inside a chunk and across chunk switches.
+  knots with knot velocities from central differences (the last knot keeps the last segment's mean
+  velocity) and zero knot accelerations, except the first knot, which takes the current reference's
+  velocity *and* acceleration. The path is C² inside a chunk and across chunk switches, and a stream of
+  one-action chunks (one per policy period, as ``send_action`` does) cruises at constant speed instead
+  of stopping at every action. A chunk that arrives at, or up to half a period after, the end of the
+  previous one continues from that plan's end velocity.
 * Position, ``interpolation="linear"``: piecewise linear (C⁰; the velocity jumps at knots).
 * Orientation: SLERP on SO(3) per segment at constant angular rate (the geodesic); C⁰ at knots.
 * Gripper width and wrench: piecewise linear.
-* Time is continuous: any policy ``dt`` works (no tick counting). After the last action the layer holds it;
-  before ``t_start`` it returns the start state.
+* Time is continuous: any policy ``dt`` works (no tick counting). After the last action the layer holds it
+  (velocity zero); before ``t_start`` it returns the start state.
 """
 
 from __future__ import annotations
@@ -107,7 +110,13 @@ class TrajectoryLayer:
         if dt <= 0.0:
             raise ValueError(f"dt must be > 0 s (the policy period, e.g. 1/fps), got {dt}")
 
-        s = self._sample(t_start)
+        end = self._t0 + self._n * self._dt
+        if self._n > 0 and end <= t_start <= end + 0.5 * self._dt:
+            # streaming (one chunk per policy period, possibly a tick late): continue from the left limit at
+            # the end of the old plan, so consecutive chunks join with continuous velocity, no stop-and-go
+            s = self._eval(self._n - 1, 1.0)
+        else:
+            s = self._sample(t_start)
         n = a.shape[0]
         rows = a.tolist()
         # knots 0..n: 0 = the current reference, k = action k-1
@@ -133,7 +142,10 @@ class TrajectoryLayer:
             V = [list(s[14:17])]
             for k in range(1, n):
                 V.append([(P[k + 1][j] - P[k - 1][j]) / (2.0 * dt) for j in range(3)])
-            V.append([0.0, 0.0, 0.0])
+            # last knot: keep the final segment's mean velocity, so that a stream of chunks cruises smoothly
+            # (a chunk that is not followed by another stops there and holds; the reference limiter and the
+            # admittance absorb that one step in velocity)
+            V.append([(P[n][j] - P[n - 1][j]) / dt for j in range(3)])
             A0 = s[17:20]
             h = dt
             for k in range(n):
@@ -189,23 +201,48 @@ class TrajectoryLayer:
         if u < 0.0:
             u = 0.0
         k = int(u)
-        tau = u - k
+        return self._eval(k, u - k)
+
+    def _eval(self, k: int, tau: float) -> tuple[float, ...]:
+        """Evaluate segment ``k`` at ``tau`` ∈ [0, 1] (same layout as :meth:`_sample`)."""
         h = self._dt
-        c = self._pcoef[k]
-        pos = []
-        vel = []
-        acc = []
-        for j in (0, 6, 12):
-            c0, c1, c2, c3, c4, c5 = c[j : j + 6]
-            pos.append(c0 + tau * (c1 + tau * (c2 + tau * (c3 + tau * (c4 + tau * c5)))))
-            vel.append((c1 + tau * (2.0 * c2 + tau * (3.0 * c3 + tau * (4.0 * c4 + tau * 5.0 * c5)))) / h)
-            acc.append((2.0 * c2 + tau * (6.0 * c3 + tau * (12.0 * c4 + tau * 20.0 * c5))) / (h * h))
+        # Horner, unrolled for x, y, z (this runs at 500 Hz)
+        a0, a1, a2, a3, a4, a5, b0, b1, b2, b3, b4, b5, c0, c1, c2, c3, c4, c5 = self._pcoef[k]
+        px = a0 + tau * (a1 + tau * (a2 + tau * (a3 + tau * (a4 + tau * a5))))
+        py = b0 + tau * (b1 + tau * (b2 + tau * (b3 + tau * (b4 + tau * b5))))
+        pz = c0 + tau * (c1 + tau * (c2 + tau * (c3 + tau * (c4 + tau * c5))))
+        vx = (a1 + tau * (2.0 * a2 + tau * (3.0 * a3 + tau * (4.0 * a4 + tau * 5.0 * a5)))) / h
+        vy = (b1 + tau * (2.0 * b2 + tau * (3.0 * b3 + tau * (4.0 * b4 + tau * 5.0 * b5)))) / h
+        vz = (c1 + tau * (2.0 * c2 + tau * (3.0 * c3 + tau * (4.0 * c4 + tau * 5.0 * c5)))) / h
+        h2 = h * h
+        ax = (2.0 * a2 + tau * (6.0 * a3 + tau * (12.0 * a4 + tau * 20.0 * a5))) / h2
+        ay = (2.0 * b2 + tau * (6.0 * b3 + tau * (12.0 * b4 + tau * 20.0 * b5))) / h2
+        az = (2.0 * c2 + tau * (6.0 * c3 + tau * (12.0 * c4 + tau * 20.0 * c5))) / h2
         qw, qx, qy, qz, rx, ry, rz = self._qseg[k]
         ew, ex, ey, ez = _qexp(tau * rx, tau * ry, tau * rz)
-        q = _qmul(ew, ex, ey, ez, qw, qx, qy, qz)
-        ls = self._lseg[k]
-        lin = [ls[j] + tau * ls[j + 7] for j in range(7)]
-        return (*pos, *q, *lin, *vel, *acc, rx / h, ry / h, rz / h)
+        g, w0, w1, w2, w3, w4, w5, dg, dw0, dw1, dw2, dw3, dw4, dw5 = self._lseg[k]
+        return (
+            px,
+            py,
+            pz,
+            *_qmul(ew, ex, ey, ez, qw, qx, qy, qz),
+            g + tau * dg,
+            w0 + tau * dw0,
+            w1 + tau * dw1,
+            w2 + tau * dw2,
+            w3 + tau * dw3,
+            w4 + tau * dw4,
+            w5 + tau * dw5,
+            vx,
+            vy,
+            vz,
+            ax,
+            ay,
+            az,
+            rx / h,
+            ry / h,
+            rz / h,
+        )
 
     def sample(self, t: float) -> TrajectorySample:
         """The desired action at time ``t`` (s) as a :class:`TrajectorySample`."""

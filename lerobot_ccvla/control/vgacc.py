@@ -65,10 +65,10 @@ class VGACCConfig:
     d_min: float = 100.0  # damping floor (N·s/m) against stiff contact when K is low
     d_min_rot: float = 5.0  # rotational damping floor (N·m·s/rad)
     stiffness_update_every: int = 5  # control steps per stiffness update (1 = every step; 5 = 10 ms)
-    lam: float = 1.0  # λ of α = λ|F_err| ((N/m)/N per update)
+    lam: float = 2.0  # λ of α = λ|F_err| ((N/m)/N per update)
     beta: float = 0.5  # stiffness low-pass coefficient β, 0 < β ≤ 1
     omega: float = 10.0  # ω (rad/s) of the rate bound K̇ < 2ω√K³/(√K + 2ζω)
-    alpha_min: float = 20.0  # directional law: minimum step (N/m per update) so K always reaches its bound
+    alpha_min: float = 40.0  # directional law: minimum step (N/m per update) so K always reaches its bound
     f_demand_on: float = 5.0  # directional law: |F_d| (N) above which an axis is force-controlled
     f_demand_off: float = 2.0  # directional law: |F_d| (N) below which (for t_release) it is released
     f_contact_on: float = 30.0  # directional law: unexpected |F_err| (N) that softens a free axis ...
@@ -362,23 +362,30 @@ class VGACC:
                 kt = self.law.update((filt[0] - fd[0], filt[1] - fd[1], filt[2] - fd[2]), (s[8], s[9], s[10]))
                 self._k = [kt[0], kt[1], kt[2], *self._krot]
             wa = w if self.adm_filter is None else self.adm_filter.step(w)
-            adm._step(xd, vd, qd, wd, self._k, [wa[i] - fd[i] for i in range(6)])
+            adm._step(
+                xd,
+                vd,
+                qd,
+                wd,
+                self._k,
+                (wa[0] - fd[0], wa[1] - fd[1], wa[2] - fd[2], wa[3] - fd[3], wa[4] - fd[4], wa[5] - fd[5]),
+            )
         self._n += 1
 
         K = self._k
         D = self._d_nominal if self._position else adm.damp
         buf = np.array((*adm.pos, *adm.quat, *adm.vel, *adm.omega, *K, *D, *fd, *xd, *qd, *filt))
         return ControlOutput(
-            pos=buf[0:3],
-            quat=buf[3:7],
-            gripper=s[7],
-            twist=buf[7:13],
-            stiffness=buf[13:19],
-            damping=buf[19:25],
-            wrench_d=buf[25:31],
-            target_pos=buf[31:34],
-            target_quat=buf[34:38],
-            protective_stop=self.stop.tripped,
-            fault=fault,
-            filtered_wrench=buf[38:44],
+            buf[0:3],
+            buf[3:7],
+            s[7],
+            buf[7:13],
+            buf[13:19],
+            buf[19:25],
+            buf[25:31],
+            buf[31:34],
+            buf[34:38],
+            self.stop.tripped,
+            fault,
+            buf[38:44],
         )

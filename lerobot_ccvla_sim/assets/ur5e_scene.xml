@@ -39,11 +39,11 @@
       <geom contype="2" conaffinity="1" group="2" rgba="0.72 0.74 0.78 1" density="0"/>
       <default class="arm_big">
         <joint damping="200"/>
-        <position kp="20000" dampratio="1" forcerange="-150 150" ctrlrange="-6.283185307179586 6.283185307179586"/>
+        <position kp="20000" dampratio="1" forcerange="-150 150" ctrlrange="-6.5 6.5"/>
       </default>
       <default class="arm_small">
         <joint damping="15"/>
-        <position kp="5000" dampratio="1" forcerange="-28 28" ctrlrange="-6.283185307179586 6.283185307179586"/>
+        <position kp="5000" dampratio="1" forcerange="-28 28" ctrlrange="-6.5 6.5"/>
       </default>
       <default class="arm_cap">
         <geom rgba="0.20 0.40 0.65 1"/>
@@ -65,7 +65,8 @@
     <geom name="floor" type="plane" pos="0 0 -0.75" size="3 3 0.1" rgba="0.42 0.44 0.47 1"/>
     <geom name="table" type="box" pos="0.4 0.1 -0.025" size="0.6 0.6 0.025" rgba="0.62 0.55 0.45 1"
           solref="0.005 1"/>
-    <camera name="front" pos="1.1 0.13 0.5" xyaxes="0 1 0 -0.5547 0 0.8321" fovy="55"/>
+    <!-- Front camera: fixed, 0.75 m from (0.5, 0.13, 0.2), looking back at the robot, 30 deg down. -->
+    <camera name="front" pos="1.15 0.13 0.58" xyaxes="0 1 0 -0.5047 0 0.8633" fovy="55"/>
 
     <body name="base" quat="1 0 0 1" childclass="arm">
       <inertial pos="0 0 0.04" mass="4.0" diaginertia="0.0090 0.0090 0.0113"/>
@@ -109,7 +110,9 @@
                       <body name="palm" pos="0 0 0.035">
                         <geom name="palm" type="box" pos="0 0 0.025" size="0.035 0.06 0.025" mass="0.45"/>
                         <geom name="camera_bracket" type="box" pos="-0.06 0 0.02" size="0.025 0.015 0.01" mass="0.03"/>
-                        <camera name="wrist" pos="-0.075 0 0.0305" xyaxes="1 0 0 0 -1 0" fovy="90"/>
+                        <!-- Wrist camera: 7.5 cm off-axis (tool -x), looking along tool z, tilted 15 deg toward the
+                             tool axis; the fingers appear at the bottom of the image (UMI-like). -->
+                        <camera name="wrist" pos="-0.075 0 0.0305" xyaxes="0 -1 0 -0.9659 0 0.2588" fovy="90"/>
                         <site name="tcp" pos="0 0 0.145" size="0.004" rgba="1 1 0 0.6" group="4"/>
                         <body name="tool_mount" pos="0 0 0.145"/>
                         <body name="finger_left" pos="0 0 0.05">
@@ -150,9 +153,11 @@
   </equality>
 
   <actuator>
+    <!-- Arm servos (UR torque limits 150 / 28 N m). ctrl = joint target + (kv + b)/kp * velocity feed-forward, so
+         the ctrl ranges are a little wider than the joint ranges; sim_core clips the targets to the joint ranges. -->
     <position name="shoulder_pan" joint="shoulder_pan" class="arm_big"/>
     <position name="shoulder_lift" joint="shoulder_lift" class="arm_big"/>
-    <position name="elbow" joint="elbow" class="arm_big" ctrlrange="-3.141592653589793 3.141592653589793"/>
+    <position name="elbow" joint="elbow" class="arm_big" ctrlrange="-3.4 3.4"/>
     <position name="wrist_1" joint="wrist_1" class="arm_small"/>
     <position name="wrist_2" joint="wrist_2" class="arm_small"/>
     <position name="wrist_3" joint="wrist_3" class="arm_small"/>

@@ -1,0 +1,232 @@
+"""Scripted OW expert: grasp the handle, pull the sash open along its arc (OW-1), release, brace the closed
+fingers against the sash's outer face next to the free-edge lip and push it tangentially to full opening (OW-2).
+
+It acts only through VG-ACC actions (13-D: TCP pose target, gripper width, desired wrench); it reads the
+privileged scene state (hinge pose, sash dimensions) and the measured window angle, never writes to the sim.
+
+Motion plan (base frame; ``a = φ + θ`` is the sash's absolute yaw, see :mod:`..tasks.open_window`):
+
+1. approach above the handle, tool down with yaw ``ψ = a − 90°`` (fingers close across the sash);
+2. descend onto the bar and close the gripper (friction grasp, form closure along the pull);
+3. pull: the TCP target runs *on the circle around the hinge* through the handle (``θ`` from 0 to
+   ``pull_deg``, min-jerk in θ) while the yaw follows the sash; the desired wrench carries the hinge's
+   expected resistance (the demonstrated contact wrench), tangential, against the motion;
+4. release, lift clear of the bar, move over the gap behind the sash (its outer side) at the measured angle;
+5. descend and push: the target rides the arc at ``PUSH_R`` with the finger block touching the outer face
+   (``PRESS`` mm into it), ahead of the measured angle by at most ``MAX_LEAD_DEG`` (so a stuck sash never
+   winds up a large spring force), until ``push_deg``; the desired wrench is the expected push force;
+6. back off along the outer normal and lift.
+
+Operator-like noise (when ``noise=True``): speed ±20 %, grasp offsets of a few mm, pull angle 32–40°, final
+angle 88–96°, push radius ±1 cm, small tilts.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from lerobot_ccvla.control.rotations import action_rotvec_to_quat
+from lerobot_ccvla_sim.experts.base import Expert
+from lerobot_ccvla_sim.session import SimSession, action_from_pose
+
+FINGER_HALF_Y = 0.014  # m, half thickness of the closed finger block across the fingers (tool y)
+PRESS = 0.004  # m the push target sits inside the sash's outer face
+PUSH_Z_BELOW_TOP = 0.03  # m, TCP below the sash's top when pushing (palm stays above the sash)
+LIFT = 0.085  # m above the sash top when moving over the handle / the gap
+MAX_LEAD_DEG = 6.0  # the push target leads the measured window angle by at most this (deg)
+PULL_FORCE = 8.0  # N, expected tangential resistance at the handle (the demonstrated contact wrench)
+PUSH_FORCE = 6.0  # N, expected push force at the edge
+
+Pose = tuple[np.ndarray, np.ndarray, float, np.ndarray]  # pos (3,), quat (4,), gripper (m), wrench (6,)
+
+
+@dataclass
+class _Segment:
+    """One motion segment: ``fn(s)`` gives the target for s ∈ [0, 1] (time fraction, min-jerk shaped)."""
+
+    duration: float
+    fn: Callable[[float], Pose]
+    shape: bool = True
+
+
+def _minjerk(s: float) -> float:
+    s = min(max(s, 0.0), 1.0)
+    return s * s * s * (10 - 15 * s + 6 * s * s)
+
+
+def _quat(yaw: float, tilt: np.ndarray) -> np.ndarray:
+    return action_rotvec_to_quat(np.array([tilt[0], tilt[1], yaw]))
+
+
+def _line(p0: Pose, p1: Pose) -> Callable[[float], Pose]:
+    """Straight blend between two poses (position, yaw-only quat via the rotvec, gripper, wrench)."""
+    from lerobot_ccvla.control.rotations import slerp
+
+    def fn(s: float) -> Pose:
+        return (p0[0] + s * (p1[0] - p0[0]), slerp(p0[1], p1[1], s), p0[2] + s * (p1[2] - p0[2]),
+                p0[3] + s * (p1[3] - p0[3]))
+
+    return fn
+
+
+class OpenWindowExpert(Expert):
+    """Scripted two-phase window opener; see the module docstring."""
+
+    def __init__(self, noise: bool = True, pull_deg: float | None = None, push_deg: float | None = None) -> None:
+        self.noise = noise
+        self._pull_deg = pull_deg
+        self._push_deg = push_deg
+        self._segments: list[_Segment] = []
+        self._stage = 0
+        self._done = False
+
+    # ------------------------------------------------------------------ lifecycle
+    def reset(self, session: SimSession, rng: np.random.Generator) -> None:
+        self.session = session
+        self.task = session.task
+        p = self.task.privileged_state()
+        self.p = p
+        n = 1.0 if self.noise else 0.0
+        self.speed = 1.0 + n * rng.uniform(-0.2, 0.2)
+        self.grasp_off = n * rng.uniform([-0.003, -0.002, -0.002], [0.003, 0.002, 0.002])  # radial, tangential, z
+        self.pull_deg = self._pull_deg if self._pull_deg is not None else 36.0 + n * rng.uniform(-4.0, 4.0)
+        self.push_deg = self._push_deg if self._push_deg is not None else 92.0 + n * rng.uniform(-4.0, 4.0)
+        self.push_r = p["push_r"] + n * rng.uniform(-0.01, 0.01)
+        self.tilt = n * rng.normal(0.0, 0.01, 2)
+        self.open_w = 0.07 + n * rng.uniform(-0.005, 0.005)
+        self._t_seg = 0.0
+        self._stage = 0
+        self._done = False
+        self._segments = []
+        self._plan_grasp_and_pull()
+
+    @property
+    def done(self) -> bool:
+        return self._done
+
+    # ------------------------------------------------------------------ geometry helpers
+    def _yaw(self, theta: float) -> float:
+        return self.p["frame_yaw"] + theta - math.pi / 2
+
+    def _handle(self, theta: float, dz: float = 0.0) -> np.ndarray:
+        r, t, z = self.grasp_off
+        return self.task.sash_point(theta, t, self.p["handle_r"] + r, self.p["handle_grasp_z"] + z + dz)
+
+    def _tangent(self, theta: float) -> np.ndarray:
+        """(3,) unit opening direction of a sash point at angle θ (base frame)."""
+        a = self.p["frame_yaw"] + theta
+        return np.array([-math.cos(a), -math.sin(a), 0.0])
+
+    def _measured(self) -> Pose:
+        pos, quat = self.session.sim.tcp_pose()
+        return pos, quat, self.session.sim.gripper_width(), np.zeros(6)
+
+    def _dur(self, base: float) -> float:
+        return base / self.speed
+
+    # ------------------------------------------------------------------ planning
+    def _plan_grasp_and_pull(self) -> None:
+        start = self._measured()
+        q0 = _quat(self._yaw(0.0), self.tilt)
+        zero = np.zeros(6)
+        above = (self._handle(0.0, LIFT - 0.03), q0, self.open_w, zero)
+        at = (self._handle(0.0), q0, self.open_w, zero)
+        closed = (self._handle(0.0), q0, 0.0, zero)
+        dist = float(np.linalg.norm(above[0] - start[0]))
+        th1 = math.radians(self.pull_deg)
+
+        def pull(s: float) -> Pose:
+            th = th1 * s
+            w = np.concatenate([-PULL_FORCE * self._tangent(th) * min(1.0, 4 * s), np.zeros(3)])
+            return self._handle(th), _quat(self._yaw(th), self.tilt), 0.0, w
+
+        self._segments = [
+            _Segment(self._dur(max(1.2, dist / 0.12)), _line(start, above)),
+            _Segment(self._dur(1.0), _line(above, at)),
+            _Segment(self._dur(0.6), _line(at, closed)),
+            _Segment(0.3, _line(closed, closed)),
+            _Segment(self._dur(0.6 + th1 * self.p["handle_r"] / 0.05), pull),
+        ]
+
+    def _plan_release_and_push(self) -> None:
+        th = self.task.window_angle(self.session.sim)
+        zero = np.zeros(6)
+        q_th = _quat(self._yaw(th), self.tilt)
+        hold = (self._handle(th), q_th, 0.0, zero)
+        released = (self._handle(th), q_th, self.open_w, zero)
+        lifted = (self._handle(th, LIFT), q_th, self.open_w, zero)
+        top = self.p["sash_top_z"]
+        u_touch = self.p["sash_half_thickness"] + FINGER_HALF_Y
+        u_clear = u_touch + 0.02
+        z_push = top - PUSH_Z_BELOW_TOP
+        over = (self.task.sash_point(th, u_clear, self.push_r, top + LIFT), q_th, 0.0, zero)
+        down = (self.task.sash_point(th, u_clear, self.push_r, z_push), q_th, 0.0, zero)
+        touch = (self.task.sash_point(th, u_touch - PRESS, self.push_r, z_push), q_th, 0.0, zero)
+        th_goal = math.radians(self.push_deg)
+        th_start = th
+        max_lead = math.radians(MAX_LEAD_DEG)
+        sim = self.session.sim
+
+        def push(s: float) -> Pose:
+            th_m = self.task.window_angle(sim)
+            th_t = min(th_start + (th_goal - th_start) * _minjerk(s), th_m + max_lead)
+            w = np.concatenate([-PUSH_FORCE * self._tangent(th_t) * min(1.0, 4 * s), np.zeros(3)])
+            pos = self.task.sash_point(th_t, u_touch - PRESS, self.push_r, z_push)
+            return pos, _quat(self._yaw(th_t), self.tilt), 0.0, w
+
+        arc = (th_goal - th) * self.push_r
+        self._segments = [
+            _Segment(0.4, _line(hold, hold)),
+            _Segment(self._dur(0.5), _line(hold, released)),
+            _Segment(self._dur(0.8), _line(released, lifted)),
+            _Segment(self._dur(1.2), _line(lifted, over)),
+            _Segment(self._dur(1.0), _line(over, down)),
+            _Segment(self._dur(0.6), _line(down, touch)),
+            _Segment(self._dur(0.6 + arc / 0.05), push, shape=False),
+        ]
+
+    def _plan_retreat(self) -> None:
+        th = self.task.window_angle(self.session.sim)
+        zero = np.zeros(6)
+        q_th = _quat(self._yaw(th), self.tilt)
+        top = self.p["sash_top_z"]
+        u_touch = self.p["sash_half_thickness"] + FINGER_HALF_Y
+        here = (self.task.sash_point(th, u_touch, self.push_r, top - PUSH_Z_BELOW_TOP), q_th, 0.0, zero)
+        back = (self.task.sash_point(th, u_touch + 0.03, self.push_r, top - PUSH_Z_BELOW_TOP), q_th, 0.0, zero)
+        up = (self.task.sash_point(th, u_touch + 0.03, self.push_r, top + LIFT), q_th, 0.0, zero)
+        self._segments = [
+            _Segment(self._dur(0.6), _line(here, back)),
+            _Segment(self._dur(0.8), _line(back, up)),
+        ]
+
+    # ------------------------------------------------------------------ acting
+    def act(self, session: SimSession) -> np.ndarray:
+        self._t_seg += 1.0 / session.config.fps
+        while self._segments and self._t_seg >= self._segments[0].duration:
+            seg = self._segments[0]
+            if len(self._segments) == 1:
+                break
+            self._t_seg -= seg.duration
+            self._segments.pop(0)
+        seg = self._segments[0]
+        s = min(1.0, self._t_seg / seg.duration) if seg.duration > 0 else 1.0
+        pos, quat, grip, wrench = seg.fn(_minjerk(s) if seg.shape else s)
+        if s >= 1.0 and len(self._segments) == 1:
+            self._advance_stage()
+        return action_from_pose(pos, quat, grip, wrench)
+
+    def _advance_stage(self) -> None:
+        self._t_seg = 0.0
+        self._stage += 1
+        if self._stage == 1:
+            self._plan_release_and_push()
+        elif self._stage == 2:
+            self._plan_retreat()
+        else:
+            self._done = True
+            last = self._segments[-1]
+            self._segments = [_Segment(1e9, _line(last.fn(1.0), last.fn(1.0)))]

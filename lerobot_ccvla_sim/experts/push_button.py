@@ -1,0 +1,170 @@
+"""Scripted PB expert: approach the e-stop, press with feed-forward force until the click, pull back.
+
+The expert acts only through 13-D actions (pose target + gripper + desired wrench F_d) executed by VG-ACC;
+it reads the privileged button pose to aim, and the *measured* wrench to decide when the button clicked.
+
+Phases (one action per policy step, 1/fps s):
+
+1. ``approach``: min-jerk from the start pose to a hover point 2–4 cm above the cap (pad tips above the cap
+   top), with an operator-like lateral aim error (≤ ``AIM_NOISE`` = 3 mm in each axis), a random speed and a
+   small random tilt; the gripper closes on the way (closed fingers make a 22 × 16 mm pressing face).
+2. ``descend``: min-jerk straight down to 2 mm above contact, at 1.5–3 cm/s, no feed-forward force.
+3. ``press``: the pose target moves to ``PRESS_BELOW_LATCH`` (1.5 mm) below the latch depth while the
+   action's wrench ramps fz from 0 to ``F_press`` (27–33 N, ``fz > 0`` = the button pushes up on the tool)
+   over 0.8–1.2 s, then holds. The feed-forward is required: in the "variable" mode the demanded axis
+   softens to K_min = 400 N/m, and K·Δx alone (≈2.6 N) could never reach the ≈23 N latch force.
+   Click detection (armed once the commanded fz ≥ ``ARM_FORCE``): with ``M`` the running maximum of the
+   measured fz (the session's block-mean wrench history and its filtered current wrench), the click is the
+   first step at which the newest block mean falls ``DROP_BLOCK`` below ``M`` or the current filtered fz
+   falls ``DROP_NOW`` below ``M`` (the spring force collapses from ≈23 N to ≈2–4 N while the cap travels to
+   its hard stop). Without a click for ``PRESS_TIMEOUT`` s the expert gives up and withdraws anyway.
+4. ``release``: F_d drops to 0 and the pose target is the measured pose for 0.2–0.4 s (operator's dwell).
+5. ``withdraw``: min-jerk up to 5–7 cm above the cap (> the task's 3 cm success clearance); then hold.
+
+:attr:`PushButtonExpert.click_step` (policy step of the detected click, or ``None``) and
+:attr:`PushButtonExpert.timed_out` report how the press ended.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from lerobot_ccvla.control.rotations import action_rotvec_to_quat, slerp
+from lerobot_ccvla_sim.experts.base import Expert
+from lerobot_ccvla_sim.session import SimSession, action_from_pose
+
+AIM_NOISE = 0.003  # m, max lateral aim error per axis
+PRESS_BELOW_LATCH = 0.0015  # m, pose target below the latch depth
+ARM_FORCE = 15.0  # N, commanded fz above which click detection is armed
+F_SEAT = 12.0  # N, feed-forward while seating on the cap
+T_SEAT = 0.8  # s, seating time before the push ramp
+DROP_BLOCK = 2.0  # N, block-mean drop below the running max that counts as the click
+DROP_NOW = 5.0  # N, filtered-wrench drop below the running max that counts as the click
+PRESS_TIMEOUT = 5.0  # s in the press phase before withdrawing without a click
+
+
+def _minjerk(s: float) -> float:
+    s = min(max(s, 0.0), 1.0)
+    return s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
+
+
+class PushButtonExpert(Expert):
+    """Operator-like e-stop press; see the module docstring. ``noise=False`` gives the nominal operator."""
+
+    def __init__(self, noise: bool = True, press_force: float | None = None) -> None:
+        self.noise = noise
+        self.press_force = press_force
+        self.phase = "approach"
+        self.click_step: int | None = None
+        self.timed_out = False
+
+    # ------------------------------------------------------------------ planning
+    def reset(self, session: SimSession, rng: np.random.Generator) -> None:
+        p = session.task.privileged_state()
+        n = 1.0 if self.noise else 0.0
+        self._dt = 1.0 / session.config.fps
+        self._step = 0
+        self.phase = "approach"
+        self.click_step = None
+        self.timed_out = False
+        self._t_phase = 0.0
+        self._fmax = -np.inf
+        self._armed = False
+        xy = p["housing_pos"][:2] + n * rng.uniform(-AIM_NOISE, AIM_NOISE, 2)
+        self._z_touch = p["cap_top_z"] + p["pad_tip"]  # TCP height where the pad tips touch the cap
+        self._z_press = self._z_touch - p["latch_depth"] - PRESS_BELOW_LATCH
+        z_hover = self._z_touch + 0.02 + n * rng.uniform(0.0, 0.02)
+        self._z_pre = self._z_touch + 0.002
+        self._z_up = p["cap_top_z"] + 0.05 + n * rng.uniform(0.0, 0.02)
+        self._quat = action_rotvec_to_quat(n * rng.normal(0.0, 0.01, 3))
+        self._force = self.press_force if self.press_force is not None else 30.0 + n * rng.uniform(-3.0, 3.0)
+        self._rate = 8.0 * (1.0 + n * rng.uniform(-0.25, 0.25))  # N/s, push ramp
+        self._fd_prev = 0.0
+        self.press_log: list[tuple] = []
+        self._dwell = 0.3 + n * rng.uniform(-0.1, 0.1)
+        speed = 0.10 * (1.0 + n * rng.uniform(-0.3, 0.3))  # m/s, approach
+        v_desc = 0.02 * (1.0 + n * rng.uniform(-0.25, 0.5))  # m/s, final descent
+        pos0, quat0 = session.sim.tcp_pose()
+        self._p0, self._q0 = pos0, quat0
+        self._hover = np.array([xy[0], xy[1], z_hover])
+        self._T_app = max(1.0, float(np.linalg.norm(self._hover - pos0)) / speed)
+        self._T_desc = max(0.3, (z_hover - self._z_pre) / v_desc)
+        self._grip0 = session.sim.gripper_width()
+
+    @property
+    def done(self) -> bool:
+        return self.phase == "done"
+
+    # ------------------------------------------------------------------ acting
+    def _action(self, pos: np.ndarray, quat: np.ndarray, fz: float = 0.0) -> np.ndarray:
+        return action_from_pose(pos, quat, 0.0 if self.phase != "approach" else self._grip, np.array([0, 0, fz, 0, 0, 0.0]))
+
+    def _next_phase(self, name: str) -> None:
+        self.phase = name
+        self._t_phase = 0.0
+
+    def act(self, session: SimSession) -> np.ndarray:
+        self._step += 1
+        self._t_phase += self._dt
+        t = self._t_phase
+        if self.phase == "approach":
+            s = _minjerk(t / self._T_app)
+            self._grip = self._grip0 * max(0.0, 1.0 - t / 0.6)
+            a = self._action(self._p0 + s * (self._hover - self._p0), slerp(self._q0, self._quat, s))
+            if t >= self._T_app:
+                self._next_phase("descend")
+            return a
+        if self.phase == "descend":
+            s = _minjerk(t / self._T_desc)
+            pos = self._hover.copy()
+            pos[2] = self._hover[2] + s * (self._z_pre - self._hover[2])
+            if t >= self._T_desc:
+                self._next_phase("press")
+            return self._action(pos, self._quat)
+        if self.phase == "press":
+            return self._press(session, t)
+        if self.phase == "release":
+            if t >= self._dwell:
+                self._up_from = session.sim.tcp_pose()[0]
+                self._next_phase("withdraw")
+            return self._action(self._hold_pos, self._quat)
+        if self.phase == "withdraw":
+            T = 1.0
+            s = _minjerk(t / T)
+            goal = np.array([self._hover[0], self._hover[1], self._z_up])
+            if t >= T:
+                self.phase = "done"
+            return self._action(self._up_from + s * (goal - self._up_from), self._quat)
+        return self._action(np.array([self._hover[0], self._hover[1], self._z_up]), self._quat)
+
+    def _press(self, session: SimSession, t: float) -> np.ndarray:
+        # Decide on what was measured during the previous action before commanding the next one.
+        if self._armed:
+            block = float(session.wrench_history()[-1, 2])
+            now = float(session.current_wrench()[2])
+            if block <= self._fmax - DROP_BLOCK or now <= self._fmax - DROP_NOW:
+                self.click_step = self._step
+                return self._release(session)
+            self._fmax = max(self._fmax, block, now)
+        if t > PRESS_TIMEOUT:
+            self.timed_out = True
+            return self._release(session)
+        pos = self._hover.copy()
+        if t <= T_SEAT:  # seat: touch the cap and load it lightly while the demanded axis softens
+            pos[2] = self._z_pre + _minjerk(t / 0.3) * (self._z_touch - 0.001 - self._z_pre)
+            fz = F_SEAT * min(1.0, t / 0.4)
+        else:  # push: slow operator-like ramp toward F_press, target below the latch depth
+            tp = t - T_SEAT
+            pos[2] = self._z_touch - 0.001 + _minjerk(tp / 0.5) * (self._z_press - self._z_touch + 0.001)
+            fz = min(self._force, F_SEAT + self._rate * tp)
+        if fz >= ARM_FORCE and not self._armed:
+            self._armed = True
+        self.press_log.append((self._step, float(session.wrench_history()[-1, 2]),
+                               float(session.current_wrench()[2]), self._fd_prev, fz))
+        self._fd_prev = fz
+        return self._action(pos, self._quat, fz)
+
+    def _release(self, session: SimSession) -> np.ndarray:
+        self._next_phase("release")
+        self._hold_pos = session.sim.tcp_pose()[0]
+        return self._action(self._hold_pos, self._quat)

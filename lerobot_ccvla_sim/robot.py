@@ -1,0 +1,415 @@
+"""``--robot.type=ccvla_ur5e_sim``: the simulated UR5e + F/T + VG-ACC as a lerobot ``Robot`` (for lerobot-record).
+
+The robot wraps the same :class:`~lerobot_ccvla_sim.session.SimSession` as the gym env: MuJoCo at 500 Hz, the
+servoJ-style IK, the F/T pipeline and VG-ACC. Features follow :mod:`lerobot_ccvla.schema`:
+
+* ``observation_features``: one ``float`` per name of ``schema.state_names(h)`` (TCP pose in the base frame with
+  the orientation as a rotation vector relative to tool-down, gripper width, filtered wrench, the block-mean
+  wrench history, oldest first), then ``"front"``/``"wrist"`` → ``(H, W, 3)``. lerobot packs the floats into
+  ``observation.state`` (names kept in this order) and the images into ``observation.images.{front,wrist}``.
+* ``action_features``: one ``float`` per ``schema.ACTION_NAMES`` (target TCP pose, gripper width, desired
+  contact wrench F_d, N / N·m, environment on tool: pressing down with 40 N is ``wrench.fz = +40``).
+
+Time: every record-loop tick advances exactly ``1/fps`` s of sim time, whatever the wall clock does (a slow loop
+records fewer frames, never a distorted time base). A plain :meth:`CCVLAUR5eSim.send_action` (lerobot-replay, a
+policy) executes the action through VG-ACC for ``1/fps``. Under the shared teleoperator
+(``--teleop.type=ccvla_shared_teleop``) the tick is executed inside the teleop's ``get_action`` through the
+compensated admittance (:meth:`CCVLAUR5eSim.execute_shared`), because lerobot records the *teleop's* action and
+the paper's label (the robot's actual pose and the contact wrench it produced) only exists after the motion;
+the ``send_action`` of that same tick then commits without advancing again.
+
+Episodes. lerobot-record gives a robot no episode signal, so the robot detects the phases itself
+(``episode_signal``):
+
+* ``"auto"`` (default): when the call comes from lerobot-record's ``record_loop``, its arguments tell the phase
+  exactly — a loop with a dataset is an episode, one without is the reset phase — plus the dataset's episode
+  index (so ``--resume`` and re-recorded episodes get the right scene). Outside lerobot-record (lerobot-replay,
+  lerobot-teleoperate, Python) the scene is never reset automatically.
+* ``"clock"``: mirror lerobot-record's wall clock with ``episode_time_s``/``reset_time_s`` (set them to the
+  dataset's values). Limit: keyboard events (→ exit early, ← re-record) desynchronise it.
+* ``"none"``: one scene from connect on (reset it from Python with :meth:`CCVLAUR5eSim.reset_scene`).
+
+At the start of a reset phase the robot loads a fresh randomised scene (seeded by ``(seed, episode_index)``)
+and *holds* the task's start pose for the rest of the phase, whatever the teleop sends, so every episode starts
+at a settled start state; "auto" re-resets at the episode start only if the index differs (re-record, resume).
+Limits of "auto": it inspects lerobot 0.6.1's ``record_loop`` frame (``dataset``, ``fps``, ``display_data``,
+``start_episode_t``); if a future lerobot renames those, it finds no loop and behaves like outside lerobot-record
+(one scene) — use ``"clock"`` then. Replaying episode k needs ``--robot.episode_index=k`` (same scene seed).
+
+Protective stop (75 N filtered): logged once per episode with the controller's reason; the robot holds its pose,
+observations stay valid, the stop clears at the next scene reset. ``--display_data=true`` also logs, besides
+lerobot's own state/action scalars and images, ``ccvla/force/{measured,desired,operator}_f{x,y,z}``,
+``ccvla/stiffness/k{x,y,z}`` and ``ccvla/protective_stop`` to Rerun (headless: ``rerun --serve-grpc`` and
+``--display_ip=127.0.0.1 --display_port=9876``).
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from lerobot.robots.config import RobotConfig
+from lerobot.robots.robot import Robot
+
+from lerobot_ccvla import schema
+
+if TYPE_CHECKING:
+    from lerobot_ccvla.control import VGACC, VGACCConfig
+    from lerobot_ccvla_sim.session import SimSession
+
+logger = logging.getLogger(__name__)
+
+EPISODE_SIGNALS = ("auto", "clock", "none")
+CONTROLLER_MODES = ("variable", "fixed_low", "fixed_high", "position")
+_ROBOTS: dict[str, CCVLAUR5eSim] = {}  # the in-process channel: connected robots by channel name
+
+
+def connected_robot(channel: str = "default") -> CCVLAUR5eSim | None:
+    """The connected ``ccvla_ur5e_sim`` robot of this process on ``channel`` (None when there is none)."""
+    return _ROBOTS.get(channel)
+
+
+@RobotConfig.register_subclass("ccvla_ur5e_sim")
+@dataclass
+class CCVLAUR5eSimConfig(RobotConfig):
+    """Simulated UR5e (MuJoCo, 500 Hz, VG-ACC inside) for one CC-VLA task condition."""
+
+    task: str = "wb_base"  # task condition: wb_base, wb_ood, pb_base, pb_ood, pi_base, pi_pro, ow_base
+    fps: int = schema.DEFAULT_FPS  # action rate (Hz); must equal --dataset.fps; one tick = 1/fps s of sim time
+    image_size: int = 96  # square camera images (pixels) of observation.images.{front,wrist}
+    history_len: int = schema.DEFAULT_HISTORY_LEN  # h: wrench-history entries in observation.state
+    history_period_s: float = schema.DEFAULT_HISTORY_PERIOD_S  # one history block mean (s)
+    controller_mode: str = "variable"  # VG-ACC mode for plain actions: variable, fixed_low, fixed_high, position
+    ft_noise_std: float = 0.0  # Gaussian F/T force noise std (N)
+    seed: int = 0  # base seed; episode k's scene is drawn from default_rng([seed, k])
+    episode_index: int = 0  # scene index at connect (set it to the replayed episode for lerobot-replay)
+    episode_signal: str = "auto"  # how episodes are detected: auto (lerobot-record's loop), clock, none
+    episode_time_s: float = 60.0  # "clock" signal only: = --dataset.episode_time_s (wall s)
+    reset_time_s: float = 60.0  # "clock" signal only: = --dataset.reset_time_s (wall s)
+    hold_during_reset: bool = True  # hold the fresh scene's start pose during the reset phase
+    channel: str = "default"  # in-process channel name shared with the ccvla_shared_teleop teleoperator
+    display_extras: bool | None = None  # log force/stiffness to Rerun (None: when lerobot's --display_data is on)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        from lerobot_ccvla_sim.tasks import canonical_task_id
+
+        self.task = canonical_task_id(self.task)
+        bad = []
+        if not (isinstance(self.fps, int) and 0 < self.fps <= schema.CONTROL_HZ):
+            bad.append(f"fps={self.fps!r} must be an int in (0, {schema.CONTROL_HZ}]")
+        if not (isinstance(self.image_size, int) and self.image_size >= 16):
+            bad.append(f"image_size={self.image_size!r} must be an int >= 16")
+        if self.history_len < 1 or self.history_period_s <= 0:
+            bad.append(f"history_len={self.history_len} must be >= 1 and history_period_s={self.history_period_s} > 0")
+        if self.controller_mode not in CONTROLLER_MODES:
+            bad.append(f"controller_mode={self.controller_mode!r} not in {CONTROLLER_MODES}")
+        if self.episode_signal not in EPISODE_SIGNALS:
+            bad.append(f"episode_signal={self.episode_signal!r} not in {EPISODE_SIGNALS}")
+        if self.episode_time_s <= 0 or self.reset_time_s < 0:
+            bad.append(f"episode_time_s={self.episode_time_s} must be > 0 and reset_time_s={self.reset_time_s} >= 0")
+        if self.ft_noise_std < 0 or self.episode_index < 0:
+            bad.append(f"ft_noise_std={self.ft_noise_std} and episode_index={self.episode_index} must be >= 0")
+        if bad:
+            raise ValueError("invalid CCVLAUR5eSimConfig: " + "; ".join(bad))
+
+
+@dataclass(frozen=True)
+class SimCamera:
+    """Descriptor of one rendered sim camera (lerobot-record sizes its image writers by ``len(robot.cameras)``)."""
+
+    name: str
+    height: int
+    width: int
+    fps: int
+
+
+def _record_loop_locals(max_depth: int = 6) -> dict[str, Any] | None:
+    """The locals of lerobot-record's ``record_loop`` if it is on the call stack (see the module docstring)."""
+    f = sys._getframe(2)
+    for _ in range(max_depth):
+        if f is None:
+            return None
+        code = f.f_code
+        if code.co_name == "record_loop" and "control_time_s" in code.co_varnames and "dataset" in code.co_varnames:
+            return f.f_locals
+        f = f.f_back
+    return None
+
+
+class CCVLAUR5eSim(Robot):
+    """The lerobot ``Robot`` over :class:`SimSession`; see the module docstring."""
+
+    config_class = CCVLAUR5eSimConfig
+    name = "ccvla_ur5e_sim"
+
+    def __init__(self, config: CCVLAUR5eSimConfig) -> None:
+        super().__init__(config)
+        self.config = config
+        self.state_names = schema.state_names(config.history_len)
+        s = config.image_size
+        self.cameras = {cam: SimCamera(cam, s, s, config.fps) for cam in schema.CAMERA_NAMES}
+        self.session: SimSession | None = None
+        self.phase = "episode"  # "episode" | "reset" (lerobot-record's reset phase)
+        self.episode_index = config.episode_index  # index of the episode being recorded
+        self.scene_index = config.episode_index  # index whose seed drew the current scene
+        self.episode_serial = 0  # +1 at every episode start; the teleop restarts its operator on a change
+        self.tick = 0  # +1 at every get_observation
+        self._executed_tick: int | None = None
+        self._loop_id: float | None = None
+        self._phase_t0: float | None = None
+        self._fps_checked = False
+        self._display = False
+        self._stop_logged = False
+        self.operator_wrench = np.zeros(6)  # K_adm (x − x_h): the contact force the operator's spring asks for (N)
+        self._shared_cfg: VGACCConfig | None = None
+        self._shared_ctrl: VGACC | None = None
+
+    # ------------------------------------------------------------------ features
+    @property
+    def observation_features(self) -> dict:
+        img = (self.config.image_size, self.config.image_size, 3)
+        return {**{n: float for n in self.state_names}, **{cam: img for cam in schema.CAMERA_NAMES}}
+
+    @property
+    def action_features(self) -> dict:
+        return {n: float for n in schema.ACTION_NAMES}
+
+    # ------------------------------------------------------------------ lifecycle
+    @property
+    def is_connected(self) -> bool:
+        return self.session is not None
+
+    @property
+    def is_calibrated(self) -> bool:
+        return True
+
+    def calibrate(self) -> None:
+        """Nothing to calibrate in sim (the F/T sensor is tared at every scene reset)."""
+
+    def configure(self) -> None:
+        """Nothing to configure at run time."""
+
+    def connect(self, calibrate: bool = True) -> None:
+        """Build the MuJoCo scene, VG-ACC and the task; load the scene of ``config.episode_index``."""
+        if self.is_connected:
+            raise RuntimeError(f"{self} is already connected")
+        from lerobot_ccvla.control import VGACCConfig
+        from lerobot_ccvla_sim.session import SessionConfig, SimSession
+        from lerobot_ccvla_sim.sim_core import SimConfig
+        from lerobot_ccvla_sim.tasks import make_task
+
+        c = self.config
+        scfg = SessionConfig(
+            fps=c.fps,
+            history_len=c.history_len,
+            history_period_s=c.history_period_s,
+            sim=SimConfig(image_size=c.image_size, ft_noise_std=c.ft_noise_std, seed=c.seed),
+            controller=VGACCConfig(mode=c.controller_mode),
+        )
+        self.session = SimSession(make_task(c.task), scfg)
+        self._vgacc = self.session.controller
+        self.reset_scene(c.episode_index)
+        self._start_episode(c.episode_index)
+        if c.channel in _ROBOTS:
+            logger.warning("ccvla_ur5e_sim: channel %r already had a robot; the new one replaces it", c.channel)
+        _ROBOTS[c.channel] = self
+
+    def disconnect(self) -> None:
+        if not self.is_connected:
+            raise RuntimeError(f"{self} is not connected")
+        if _ROBOTS.get(self.config.channel) is self:
+            del _ROBOTS[self.config.channel]
+        self.session.close()
+        self.session = None
+
+    # ------------------------------------------------------------------ scenes and phases
+    def episode_rng(self, index: int) -> np.random.Generator:
+        """The generator that draws episode ``index``'s scene (and seeds the scripted operator)."""
+        return np.random.default_rng([self.config.seed, int(index)])
+
+    def reset_scene(self, index: int) -> None:
+        """Load a fresh randomised scene for episode ``index`` with the arm at the task's start pose."""
+        s = self._require()
+        s.controller = self._vgacc
+        s.reset(self.episode_rng(index))
+        self.scene_index = int(index)
+        self._hold = s.hold_action()
+        self._stop_logged = False
+
+    def _start_episode(self, index: int) -> None:
+        self.phase = "episode"
+        self.episode_index = int(index)
+        self.episode_serial += 1
+
+    def _update_phase(self) -> None:
+        c = self.config
+        if c.episode_signal == "none":
+            return
+        now = time.perf_counter()
+        loop = _record_loop_locals() if c.episode_signal == "auto" else None
+        if loop is not None:
+            self._check_loop(loop)
+            loop_id = loop.get("start_episode_t")
+            if loop_id == self._loop_id:
+                return
+            self._loop_id = loop_id
+            dataset = loop.get("dataset")
+            if dataset is not None:  # an episode starts
+                index = int(dataset.num_episodes)
+                if index != self.scene_index:
+                    self.reset_scene(index)
+                self._start_episode(index)
+            elif self.phase == "episode":  # the reset phase starts
+                self._enter_reset()
+            return
+        if c.episode_signal != "clock":
+            return
+        if self._phase_t0 is None:
+            self._phase_t0 = now
+        elif self.phase == "episode" and now - self._phase_t0 >= c.episode_time_s:
+            self._phase_t0 = now
+            self._enter_reset()
+        elif self.phase == "reset" and now - self._phase_t0 >= c.reset_time_s:
+            self._phase_t0 = now
+            self._start_episode(self.episode_index + 1)
+
+    def _enter_reset(self) -> None:
+        self.phase = "reset"
+        self.reset_scene(self.episode_index + 1)
+        logger.info("ccvla_ur5e_sim: reset phase, fresh scene %d loaded", self.scene_index)
+
+    def _check_loop(self, loop: dict[str, Any]) -> None:
+        if self._fps_checked:
+            return
+        self._fps_checked = True
+        fps = loop.get("fps")
+        if fps is not None and int(fps) != self.config.fps:
+            raise ValueError(
+                f"ccvla_ur5e_sim: --robot.fps={self.config.fps} but lerobot-record runs at --dataset.fps={fps}; "
+                "set both to the same value (one tick advances 1/robot.fps of sim time)"
+            )
+        want = self.config.display_extras
+        self._display = bool(loop.get("display_data")) if want is None else bool(want)
+
+    # ------------------------------------------------------------------ observation
+    def get_observation(self) -> dict[str, Any]:
+        """State floats by name + ``front``/``wrist`` uint8 (H, W, 3) images; updates the episode phase."""
+        s = self._require()
+        self.tick += 1
+        self._update_phase()
+        obs = s.observation()
+        state = obs["agent_pos"]
+        out: dict[str, Any] = {n: float(v) for n, v in zip(self.state_names, state, strict=True)}
+        for cam in schema.CAMERA_NAMES:
+            out[cam] = obs["pixels"][cam]
+        self._surface_stop()
+        if self._display:
+            self._log_extras()
+        return out
+
+    @property
+    def protective_stop(self) -> bool:
+        return bool(self.session is not None and self.session.protective_stop)
+
+    def _surface_stop(self) -> None:
+        if self.protective_stop and not self._stop_logged:
+            self._stop_logged = True
+            reason = self.session.controller.fault or "protective stop"
+            logger.warning(
+                "ccvla_ur5e_sim: PROTECTIVE STOP in episode %d at t=%.2f s (%s); the robot holds its pose and "
+                "ignores actions until the next scene reset", self.episode_index, self.session.sim.time, reason,
+            )
+
+    # ------------------------------------------------------------------ actions
+    def send_action(self, action: dict[str, Any]) -> dict[str, Any]:
+        """Execute a 13-D action (``schema.ACTION_NAMES``) through VG-ACC for exactly 1/fps s.
+
+        Returns the action executed: the given one; the hold target during the reset phase; for a tick the
+        shared teleop already executed (:meth:`execute_shared`), the given action without advancing again.
+        """
+        s = self._require()
+        if self._executed_tick is not None and self._executed_tick == self.tick:
+            self._executed_tick = None
+            return dict(action)
+        if self.phase == "reset" and self.config.hold_during_reset:
+            self._use(self._vgacc)
+            s.apply_action(self._hold)
+            return dict(zip(schema.ACTION_NAMES, self._hold.tolist(), strict=True))
+        missing = [n for n in schema.ACTION_NAMES if n not in action]
+        if missing:
+            raise ValueError(f"ccvla_ur5e_sim: action lacks {missing}; expected the keys {list(schema.ACTION_NAMES)}")
+        a = np.array([float(action[n]) for n in schema.ACTION_NAMES])
+        self._use(self._vgacc)
+        s.apply_action(a)
+        return {n: float(action[n]) for n in schema.ACTION_NAMES}
+
+    def execute_shared(self, pos, quat, gripper: float, controller: VGACCConfig) -> dict[str, float]:
+        """Shared-teleop tick: servo toward the operator pose x_h = (``pos`` (3,) m, ``quat`` (4,) wxyz, base frame)
+        through the compensated admittance ``controller`` (see :mod:`lerobot_ccvla.control.shared_teleop`) for
+        1/fps s, and return the demonstration label: the actual TCP pose, the commanded gripper width (m) and
+        the measured (filtered) contact wrench, keyed by ``schema.ACTION_NAMES``.
+
+        The next :meth:`send_action` of the same tick commits without advancing. In the reset phase it holds.
+        """
+        from lerobot_ccvla.control import VGACC
+        from lerobot_ccvla_sim.session import action_from_pose
+
+        s = self._require()
+        if self.phase == "reset" and self.config.hold_during_reset:
+            self._use(self._vgacc)
+            s.apply_action(self._hold)
+        else:
+            if self._shared_ctrl is None or controller != self._shared_cfg:
+                self._shared_cfg, self._shared_ctrl = controller, VGACC(controller)
+                if s.controller is self._shared_ctrl:  # pragma: no cover - a new object is never active
+                    s.controller = self._vgacc
+            self._use(self._shared_ctrl)
+            s.apply_action(action_from_pose(pos, quat, gripper))
+            k = s.last_output.stiffness[:3]
+            self.operator_wrench = np.concatenate([k * (s.last_output.pos - np.asarray(pos)), np.zeros(3)])
+        self._executed_tick = self.tick
+        return self.demonstration_label(gripper)
+
+    def demonstration_label(self, gripper: float | None = None) -> dict[str, float]:
+        """The paper's label now: actual TCP pose (6), gripper width (commanded if given, else measured) and
+        the measured filtered contact wrench (6), keyed by ``schema.ACTION_NAMES``."""
+        s = self._require()
+        g = s.sim.gripper_width() if gripper is None else float(gripper)
+        vec = np.concatenate([s.tcp_pose_vector(), [g], s.current_wrench()])
+        return dict(zip(schema.ACTION_NAMES, vec.tolist(), strict=True))
+
+    def _use(self, ctrl: VGACC) -> None:
+        """Make ``ctrl`` the session's active controller, starting it at the measured pose when switching."""
+        s = self.session
+        if s.controller is not ctrl:
+            pos, quat = s.sim.tcp_pose()
+            ctrl.reset(s.sim.time, pos, quat, s.sim.gripper_width())
+            s.controller = ctrl
+
+    # ------------------------------------------------------------------ display
+    def _log_extras(self) -> None:
+        out = self.session.last_output
+        if out is None:
+            return
+        try:
+            import rerun as rr
+        except ImportError:  # lerobot's --display_data already requires rerun-sdk
+            self._display = False
+            return
+        w = self.session.current_wrench()
+        for i, ax in enumerate("xyz"):
+            rr.log(f"ccvla/force/measured_f{ax}", rr.Scalars(float(w[i])))
+            rr.log(f"ccvla/force/desired_f{ax}", rr.Scalars(float(out.wrench_d[i])))
+            rr.log(f"ccvla/force/operator_f{ax}", rr.Scalars(float(self.operator_wrench[i])))
+            rr.log(f"ccvla/stiffness/k{ax}", rr.Scalars(float(out.stiffness[i])))
+        rr.log("ccvla/protective_stop", rr.Scalars(float(self.protective_stop)))
+
+    def _require(self) -> SimSession:
+        if self.session is None:
+            raise RuntimeError(f"{self} is not connected; call connect() first")
+        return self.session

@@ -1,0 +1,138 @@
+"""Stiffness laws: the paper's rule (literal), its EMA reading, the directional variant; bounds and rate bound."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from lerobot_ccvla.control import (
+    DirectionalStiffnessLaw,
+    PaperStiffnessLaw,
+    make_stiffness_law,
+    stiffness_rate_bound,
+)
+
+COMMON = dict(k_min=400.0, k_max=2500.0, update_dt=0.01, omega=10.0, zeta=3.0)
+DIR = dict(
+    lam=2.0, beta=0.5, alpha_min=40.0, f_demand_on=5.0, f_demand_off=2.0, f_contact_on=30.0,
+    f_contact_off=15.0, t_contact_on=0.05, t_release=0.2,
+)  # fmt: skip
+
+
+def _law(name, **kw):
+    params = dict(COMMON, lam=2.0, beta=0.5)
+    if name == "directional":
+        params = dict(COMMON, **DIR)
+    params.update(kw)
+    return make_stiffness_law(name, **params)
+
+
+def test_rate_bound_formula():
+    k, w, z = 900.0, 10.0, 3.0
+    assert stiffness_rate_bound(k, w, z) == pytest.approx(2 * w * 30.0**3 / (30.0 + 2 * z * w))
+
+
+forces = st.lists(st.tuples(*(st.floats(-1e4, 1e4, allow_nan=False),) * 6), min_size=1, max_size=150)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.sampled_from(["paper", "paper_ema", "directional"]), forces, st.floats(0.05, 1.0), st.floats(0, 5))
+def test_bounds_and_rate_bound_every_update(name, seq, beta, lam):
+    law = _law(name, beta=beta, lam=lam)
+    k_prev = list(law.k)
+    for row in seq:
+        k = list(law.update(row[:3], row[3:]))
+        for kp, kn in zip(k_prev, k, strict=True):
+            assert 400.0 <= kn <= 2500.0
+            assert kn - kp <= law.max_increase(kp) + 1e-9
+            assert math.isfinite(kn)
+        k_prev = k
+
+
+def test_paper_law_literal_step_by_hand():
+    law = PaperStiffnessLaw(lam=2.0, beta=0.5, filter="fir2", k_init=1000.0, **COMMON)
+    # update 1: |e| = 10 rises from |e⁰| = 0 → K_ori = 1000 − 2·10 = 980; K = 0.5·980 + 0.5·1000 (K_ori⁰ = K⁰)
+    assert law.update([10.0, 0.0, 0.0], [0.0] * 3)[0] == pytest.approx(990.0)
+    # update 2: |e| = 5 falls → K_ori = 990 + 2·5 = 1000; K = 0.5·1000 + 0.5·980 = 990 (2-tap on K_ori)
+    assert law.update([-5.0, 0.0, 0.0], [0.0] * 3)[0] == pytest.approx(990.0)
+    # update 3: |e| = 5 unchanged → sign 0 → K_ori = 990; K = 0.5·990 + 0.5·1000 = 995 (≤ rate bound from 990)
+    assert law.update([5.0, 0.0, 0.0], [0.0] * 3)[0] == pytest.approx(995.0)
+    ema = PaperStiffnessLaw(lam=2.0, beta=0.5, filter="ema", k_init=1000.0, **COMMON)
+    assert ema.update([10.0, 0.0, 0.0], [0.0] * 3)[0] == pytest.approx(990.0)
+    assert ema.update([-5.0, 0.0, 0.0], [0.0] * 3)[0] == pytest.approx(995.0)  # 0.5·1000 + 0.5·990
+
+
+def test_paper_law_starts_at_kmin_and_growing_error_softens():
+    law = _law("paper")
+    assert law.k == [400.0] * 3
+    law = _law("paper", k_init=2000.0)
+    for i in range(50):
+        law.update([float(i), 0.0, 0.0], [0.0] * 3)  # growing error on x
+    assert law.k[0] < 1000.0 and law.k[1] == 2000.0
+
+
+def test_rate_bound_limits_stiffening():
+    law = _law("paper", k_init=400.0, lam=1000.0, beta=1.0)
+    law.update([100.0, 0, 0], [0, 0, 0])
+    k = law.update([50.0, 0, 0], [0, 0, 0])[0]  # error falls: wants +5e4 N/m; the bound allows ~20 N/m
+    assert k == pytest.approx(400.0 + law.max_increase(400.0))
+
+
+def test_directional_roles():
+    law = _law("directional")
+    assert law.k == [2500.0] * 3  # nothing demanded at reset: all axes stiff
+    for _ in range(200):  # 2 s pressing with F_d,z = 40 N and 12 N friction on x
+        k = law.update([12.0, 0.0, -3.0], [0.0, 0.0, 40.0])
+    assert k[2] == 400.0 and k[0] == 2500.0 and k[1] == 2500.0
+    assert law.soft == [False, False, True]
+    # release the demand: z stays soft for t_release, then stiffens, never faster than the rate bound
+    law.update([0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+    assert law.soft[2]
+    for _ in range(25):
+        law.update([0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+    assert not law.soft[2]
+    for _ in range(300):
+        law.update([0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+    assert law.k[2] == 2500.0
+
+
+def test_directional_unexpected_contact_softens_with_hysteresis():
+    law = _law("directional")
+    law.update([40.0, 0, 0], [0, 0, 0])  # one spike does not switch (needs 50 ms)
+    assert not law.soft[0]
+    for _ in range(6):
+        law.update([40.0, 0, 0], [0, 0, 0])
+    assert law.soft[0]
+    for _ in range(10):  # between off (15 N) and on (30 N): stays soft (hysteresis)
+        law.update([20.0, 0, 0], [0, 0, 0])
+    assert law.soft[0]
+    k_soft = law.k[0]
+    assert k_soft < 2500.0
+    for _ in range(25):
+        law.update([5.0, 0, 0], [0, 0, 0])
+    assert not law.soft[0]
+
+
+def test_directional_dither_free_near_threshold():
+    """|F_d| hovering around the on-threshold must not flip the role every update."""
+    law = _law("directional")
+    rng = np.random.default_rng(0)
+    flips, prev = 0, law.soft[2]
+    for _ in range(500):
+        law.update([0, 0, 0], [0, 0, 4.0 + rng.uniform(-1.5, 1.5)])
+        flips += law.soft[2] != prev
+        prev = law.soft[2]
+    assert flips <= 1
+
+
+def test_bad_parameters():
+    with pytest.raises(ValueError, match="k_min"):
+        PaperStiffnessLaw(lam=1, beta=0.5, k_min=3000, k_max=2500, update_dt=0.01, omega=10, zeta=3)
+    with pytest.raises(ValueError, match="filter"):
+        PaperStiffnessLaw(lam=1, beta=0.5, filter="iir", **COMMON)
+    with pytest.raises(ValueError, match="hysteresis"):
+        DirectionalStiffnessLaw(**dict(DIR, f_demand_off=10.0), **COMMON)
+    with pytest.raises(ValueError, match="unknown stiffness law"):
+        make_stiffness_law("qp")

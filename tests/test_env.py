@@ -1,0 +1,124 @@
+"""The gym env that lerobot-eval runs: gymnasium's checker, determinism, the dataset schema, lerobot's env path."""
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import lerobot_ccvla_sim
+from lerobot_ccvla import schema
+from lerobot_ccvla_sim.tasks import available_tasks
+
+TASKS = available_tasks()
+
+
+def _make(task: str, **kw) -> gym.Env:
+    return gym.make(f"{lerobot_ccvla_sim.GYM_NAMESPACE}/{task}", **kw)
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_check_env_passes(task, tmp_path):
+    env = _make(task, metrics_path=str(tmp_path / "m.jsonl"))
+    try:
+        check_env(env.unwrapped, skip_render_check=False)
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_seeded_reset_is_deterministic_and_matches_schema(task, tmp_path):
+    env = _make(task, metrics_path=str(tmp_path / "m.jsonl"))
+    try:
+        runs = []
+        for _ in range(2):
+            obs, info = env.reset(seed=123)
+            traj = [obs["agent_pos"].copy()]
+            hold = env.unwrapped.session.hold_action()
+            for _ in range(3):
+                obs, *_ = env.step(hold)
+                traj.append(obs["agent_pos"].copy())
+            runs.append((np.stack(traj), obs["pixels"]["front"].copy()))
+        np.testing.assert_array_equal(runs[0][0], runs[1][0])
+        np.testing.assert_array_equal(runs[0][1], runs[1][1])
+        other, _ = env.reset(seed=124)
+        assert not np.array_equal(other["agent_pos"], runs[0][0][0]), "different seeds must give different scenes"
+        # Observation keys, shapes and dtypes = the dataset schema.
+        assert set(obs) == {"pixels", "agent_pos"}
+        assert set(obs["pixels"]) == set(schema.CAMERA_NAMES)
+        for img in obs["pixels"].values():
+            assert img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3
+        assert obs["agent_pos"].dtype == np.float32
+        assert obs["agent_pos"].shape == (len(schema.state_names(schema.DEFAULT_HISTORY_LEN)),)
+        assert env.unwrapped.state_names == list(schema.state_names(schema.DEFAULT_HISTORY_LEN))
+        assert isinstance(env.unwrapped.task_description, str) and env.unwrapped.task_description
+        assert "is_success" in info
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_doing_nothing_or_acting_randomly_never_succeeds(task, tmp_path):
+    path = tmp_path / "metrics.jsonl"
+    env = _make(task, metrics_path=str(path))
+    rng = np.random.default_rng(0)
+    try:
+        for policy in ("hold", "random"):
+            env.reset(seed=7)
+            hold = env.unwrapped.session.hold_action()
+            steps = env.get_wrapper_attr("_max_episode_steps")
+            for _ in range(steps):
+                a = hold.copy()
+                if policy == "random":  # random motion around the start pose, random gripper and wrench
+                    a[:3] += rng.uniform(-0.05, 0.05, 3)
+                    a[3:6] += rng.uniform(-0.1, 0.1, 3)
+                    a[6] = rng.uniform(0.0, schema.GRIPPER_MAX_WIDTH)
+                    a[7:10] = rng.uniform(-20, 20, 3)
+                _, _, terminated, truncated, info = env.step(a)
+                assert not info["is_success"], f"{policy} policy reached success on {task}"
+                if terminated or truncated:
+                    break
+    finally:
+        env.close()
+    rows = [json.loads(line) for line in path.read_text().splitlines()]
+    assert len(rows) == 2 and all(r["success"] == 0.0 for r in rows)
+    assert {"peak_force", "max_filtered_force", "protective_stop", "episode_steps"} <= set(rows[0])
+
+
+def test_lerobot_make_env_and_preprocess_observation(tmp_path):
+    from lerobot.envs.factory import make_env
+    from lerobot.envs.utils import preprocess_observation
+
+    from lerobot_ccvla_sim.env_config import CCVLASimEnvConfig
+
+    cfg = CCVLASimEnvConfig(task="WB-base", metrics_path=str(tmp_path / "m.jsonl"))
+    assert cfg.task == "wb_base" and cfg.gym_id == "lerobot_ccvla_sim/wb_base"
+    envs = make_env(cfg, n_envs=1)
+    vec = envs["ccvla_sim"][0]
+    try:
+        obs, _ = vec.reset(seed=[0])
+        batch = preprocess_observation(obs)
+        assert batch["observation.images.front"].shape == (1, 3, 96, 96)
+        assert batch["observation.images.wrist"].shape == (1, 3, 96, 96)
+        assert batch["observation.state"].shape == (1, 73)
+        assert float(batch["observation.images.front"].max()) <= 1.0
+    finally:
+        vec.close()
+
+
+def test_unknown_task_name_is_a_clear_error():
+    from lerobot_ccvla_sim.env_config import CCVLASimEnvConfig
+
+    with pytest.raises(ValueError, match="Unknown CC-VLA task 'wipe_table'.*wb_base"):
+        CCVLASimEnvConfig(task="wipe_table")
+
+
+def test_bad_action_shape_is_a_clear_error(tmp_path):
+    env = _make("wb_base", metrics_path=str(tmp_path / "m.jsonl"))
+    try:
+        env.reset(seed=0)
+        with pytest.raises(ValueError, match=r"shape \(13,\)"):
+            env.unwrapped.step(np.zeros(7))
+    finally:
+        env.close()
