@@ -388,6 +388,8 @@ class CCVLAPolicy(PI0Policy):
         actions = self.prepare_action(batch)
         noise = self.model.sample_noise(actions.shape, actions.device)
         time = self.model.sample_time(actions.shape[0], actions.device)
+        if isinstance(self.model.action_out_proj, MoEResidualLinear):
+            self.model.action_out_proj.aux = {}  # never report a previous call's routing
         with self.model.force_context(*self._force_inputs(batch)):
             losses = self.model.forward(images, img_masks, lang_tokens, lang_masks, state, actions, noise, time)
             aux = dict(getattr(self.model.action_out_proj, "aux", {}) or {})

@@ -77,6 +77,7 @@ class SimSession:
         self._block_sum[:] = 0.0
         self._block_n = 0
         self._last_wrench = w
+        self.last_output = None
         self._reset_stats()
 
     def close(self) -> None:

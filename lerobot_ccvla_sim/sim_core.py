@@ -29,7 +29,8 @@ from lerobot_ccvla_sim.rendering import CameraRenderer
 
 SCENE_XML = Path(__file__).parent / "assets" / "ur5e_scene.xml"
 HOME_Q = np.array([-math.pi / 2, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0])
-TABLE_TOP_Z = 0.0  # m, world z of the table surface (the robot base stands on it)
+TABLE_TOP_Z = 0.0  # m, default world z of the table surface (SimConfig.table_top_z)
+_TABLE_HALF_THICKNESS = 0.025
 FLANGE_TO_TCP = 0.19  # m, TCP offset from the flange along tool z (pad centre between the fingers)
 PAD_TIP_BEYOND_TCP = 0.015  # m, how far the finger pads reach past the TCP along tool z
 WORKSPACE_CENTER = np.array([0.5, 0.13, 0.1])  # m, where the front camera looks; tasks live around here
@@ -56,6 +57,7 @@ class SimConfig:
     joint_speed_limit: float = math.pi  # rad/s, clamp on the commanded joint speed (UR5e: 180°/s)
     ik_iterations: int = 1  # DLS iterations per command_pose (warm-started; 2 tracks the same, costs more)
     ik_damping: float = 1e-3  # DLS damping added to the diagonal of J Jᵀ
+    table_top_z: float = TABLE_TOP_Z  # m, height of the table surface (OOD variants lower it, e.g. −0.06)
     settle_steps: int = 100  # physics steps run by reset() before taring (0.2 s)
     seed: int = 0  # seed of the F/T noise generator
 
@@ -85,6 +87,10 @@ class SimConfig:
         if not isinstance(self.ik_iterations, int) or not 1 <= self.ik_iterations <= 10:
             raise ValueError(
                 f"ik_iterations must be an int in [1, 10] (1–2 is servoJ-like), got {self.ik_iterations!r}"
+            )
+        if not -0.5 <= self.table_top_z <= 0.25:
+            raise ValueError(
+                f"table_top_z must be in [-0.5, 0.25] m (home TCP is at z 0.298), got {self.table_top_z}"
             )
         if not isinstance(self.settle_steps, int) or self.settle_steps < 0:
             raise ValueError(f"settle_steps must be an int >= 0, got {self.settle_steps!r}")
@@ -117,7 +123,7 @@ class UR5eSim:
 
     def __init__(
         self, config: SimConfig | None = None, scene_hook: Callable[[mujoco.MjSpec], None] | None = None
-    ):
+    ) -> None:
         self.config = cfg = config if config is not None else SimConfig()
         spec = mujoco.MjSpec.from_file(str(SCENE_XML))
         for name in ARM_JOINTS:
@@ -126,6 +132,7 @@ class UR5eSim:
             act.gainprm[0] = kp
             act.biasprm[1] = -kp
             act.biasprm[2] = cfg.servo_dampratio  # positive = damping ratio, resolved to −kv by the compiler
+        spec.geom("table").pos[2] = cfg.table_top_z - _TABLE_HALF_THICKNESS
         off = max(cfg.offscreen_size, cfg.image_size)
         spec.visual.global_.offwidth = off
         spec.visual.global_.offheight = off
@@ -186,6 +193,11 @@ class UR5eSim:
         return float(self.data.time)
 
     @property
+    def table_top_z(self) -> float:
+        """World z of the table surface, m."""
+        return self.config.table_top_z
+
+    @property
     def q_cmd(self) -> np.ndarray:
         """(6,) current joint position command, rad."""
         return self._q_cmd.copy()
@@ -204,7 +216,10 @@ class UR5eSim:
         return self.data.qvel[self._arm_dof].copy()
 
     def tcp_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        """Measured TCP pose: (pos (3,) m, quat (4,) wxyz), base frame."""
+        """Measured TCP pose: (pos (3,) m, quat (4,) wxyz), base frame.
+
+        Like the wrench, it belongs to the state at the start of the last physics step (``mj_step`` computes
+        positions and sensors, then integrates), i.e. it lags the integrated ``qpos`` by one dt (2 ms)."""
         d = self.data
         mujoco.mju_mat2Quat(self._quat, d.site_xmat[self._tcp])
         return d.site_xpos[self._tcp].copy(), self._quat.copy()
@@ -302,6 +317,16 @@ class UR5eSim:
         q = as_vec(q, 6, "q")
         self._write_cmd(q, None if qd is None else as_vec(qd, 6, "qd"))
 
+    def hold(self, q: np.ndarray | None = None) -> None:
+        """Freeze the servo at ``q`` (6,) rad, default the measured joint angles (e.g. on a protective stop):
+        no speed clamp, no feed-forward; the IK warm start restarts from there."""
+        q = self.arm_q() if q is None else as_vec(q, 6, "q")
+        q = np.clip(q, self.q_lo, self.q_hi)
+        self._q_cmd = q
+        self._q_cmd_list = q.tolist()
+        self.data.ctrl[self._arm_act] = q
+        self._ff_active = False
+
     def command_pose(self, pos: np.ndarray, quat: np.ndarray, twist: np.ndarray | None = None) -> None:
         """servoJ path: TCP target (pos (3,) m, quat (4,) wxyz), optional feed-forward twist (6,) m/s, rad/s.
 
@@ -363,6 +388,8 @@ class UR5eSim:
 
     def step(self, n: int = 1) -> None:
         """Advance ``n`` physics steps of ``dt``; the F/T pipeline (noise, low-pass) updates every step."""
+        if not isinstance(n, (int, np.integer)) or n < 0:
+            raise ValueError(f"step(n) needs an int n >= 0, got {n!r}")
         m, d, ft = self.model, self.data, self._ft
         for _ in range(n):
             mujoco.mj_step(m, d)

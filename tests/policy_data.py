@@ -126,3 +126,54 @@ def history_task(n: int, history_len: int = 10, chunk: int = 4, image_size: int 
     img = np.full((n, 3, image_size, image_size), 0.5)
     return {"state": state.astype(np.float32), "action": action.astype(np.float32), "label": label,
             "front": img.astype(np.float32), "wrist": img.astype(np.float32)}
+
+
+def tiny_policy(
+    history_len: int = 10,
+    image_size: int = 16,
+    chunk: int = 4,
+    stats: dict | None = None,
+    seed: int = 0,
+    **overrides: Any,
+) -> tuple[Any, Any, Any]:
+    """A tiny CC-VLA ``(policy, preprocessor, postprocessor)`` with the DESIGN features (no dataset on disk).
+
+    ``stats`` defaults to the statistics of :func:`history_task` samples.
+    """
+    from lerobot.configs import FeatureType, PolicyFeature
+
+    from lerobot_ccvla.configuration_ccvla import CCVLAConfig
+    from lerobot_ccvla.modeling_ccvla import CCVLAPolicy
+    from lerobot_ccvla.processor_ccvla import make_ccvla_pre_post_processors
+
+    kw = {"model_size": "tiny", "device": "cpu", "chunk_size": chunk, "n_action_steps": chunk,
+          "history_len": history_len, "image_resolution": (image_size, image_size), "tokenizer_max_length": 16}
+    kw.update(overrides)
+    cfg = CCVLAConfig(**kw)
+    cfg.input_features = {
+        f"{schema.IMAGE_KEY_PREFIX}{cam}": PolicyFeature(FeatureType.VISUAL, (3, image_size, image_size))
+        for cam in schema.CAMERA_NAMES
+    }
+    cfg.input_features[schema.STATE_KEY] = PolicyFeature(FeatureType.STATE, (13 + 6 * history_len,))
+    cfg.output_features = {schema.ACTION_KEY: PolicyFeature(FeatureType.ACTION, (schema.ACTION_DIM,))}
+    cfg.set_dataset_feature_metadata(dataset_features(image_size, history_len))
+    if stats is None:
+        d = history_task(64, history_len, chunk, image_size, seed=123)
+        stats = stats_from_arrays(**{schema.STATE_KEY: d["state"], schema.ACTION_KEY: d["action"].reshape(-1, 13)})
+    pre, post = make_ccvla_pre_post_processors(cfg, stats)
+    torch.manual_seed(seed)
+    return CCVLAPolicy(cfg), pre, post
+
+
+def raw_batch(d: dict, idx: Any) -> dict[str, Any]:
+    """An un-processed training batch from :func:`history_task` arrays (rows ``idx``)."""
+    idx = np.asarray(idx)
+    n, chunk = len(idx), d["action"].shape[1]
+    return {
+        schema.STATE_KEY: torch.tensor(d["state"][idx]),
+        "observation.images.front": torch.tensor(d["front"][idx]),
+        "observation.images.wrist": torch.tensor(d["wrist"][idx]),
+        schema.ACTION_KEY: torch.tensor(d["action"][idx]),
+        "action_is_pad": torch.zeros(n, chunk, dtype=torch.bool),
+        "task": [TASK] * n,
+    }

@@ -1,4 +1,4 @@
-"""Stiffness laws: the paper's rule (literal), its EMA reading, the directional variant; bounds and rate bound."""
+"""Stiffness laws: the paper's rule (literal), its EMA reading, the directional variant; bounds."""
 
 import math
 

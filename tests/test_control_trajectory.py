@@ -117,3 +117,21 @@ def test_validation():
         tr.reset(0.0, [0, 0], Q0, 0.0)
     # a rejected chunk keeps the old plan
     np.testing.assert_allclose(tr.sample(1.0).pos, [0.4, 0.1, 0.3])
+
+
+@pytest.mark.parametrize("late_ticks", [0, 1])
+def test_streamed_single_actions_cruise_without_stop_and_go(late_ticks):
+    """One action per policy period (how send_action streams them): constant speed stays constant."""
+    tr = _layer()
+    v, period, tick = 0.05, 0.1, 0.002
+    t = 0.0
+    speeds = []
+    for i in range(12):
+        a = np.zeros((1, 13))
+        a[0, :3] = [0.4 + v * period * (i + 1) + v * late_ticks * tick * i, 0.1, 0.3]
+        tr.set_chunk(a, t, period)
+        for k in range(50):
+            speeds.append(tr.sample(t + k * tick).vel[0])
+        t += period + late_ticks * tick
+    speeds = np.array(speeds[150:])  # after the start-up transient
+    assert speeds.min() > 0.8 * v and speeds.max() < 1.2 * v

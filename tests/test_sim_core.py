@@ -163,8 +163,9 @@ def _apply_at_point(sim: UR5eSim, force: np.ndarray, point: np.ndarray) -> None:
     sim.data.xfrc_applied[palm, 3:] = np.cross(point - sim.data.xipos[palm], force)
 
 
-def test_wrench_reads_applied_force_with_documented_sign(sim: UR5eSim) -> None:
-    sim.reset()
+@pytest.mark.parametrize("dq", [np.zeros(6), np.array([0.2, 0.1, -0.3, 0.5, 0.4, 0.8])])
+def test_wrench_reads_applied_force_with_documented_sign(sim: UR5eSim, dq: np.ndarray) -> None:
+    sim.reset(HOME_Q + dq)  # tool down, and tilted / rotated: the reading is in the base frame either way
     f_up = np.array([0.0, 0.0, 10.0])
     f_side = np.array([5.0, 0.0, 0.0])
     lever = np.array([0.0, 0.0, 0.024])  # the side force acts 2.4 cm above the TCP
@@ -217,11 +218,12 @@ def test_attached_tool_joins_sensor_subtree() -> None:
     assert np.abs(s.wrench()[:3]).max() < 0.2
 
 
-def test_press_on_table_sensor_matches_contact_ground_truth() -> None:
-    s = UR5eSim()
+@pytest.mark.parametrize("table_z", [TABLE_TOP_Z, -0.06])
+def test_press_on_table_sensor_matches_contact_ground_truth(table_z: float) -> None:
+    s = UR5eSim(SimConfig(table_top_z=table_z))
     quat = mat_to_quat(schema.R_TOOL_DOWN)
     # pads reach 15 mm past the TCP; start 5 mm above the table, then descend 5.5 mm (≈0.5 mm interference)
-    start = np.array([0.5, 0.13, TABLE_TOP_Z + 0.015 + 0.005])
+    start = np.array([0.5, 0.13, table_z + 0.015 + 0.005])
     s.reset(s.ik(start, quat))
     for k in range(600):
         target = start.copy()
@@ -359,3 +361,17 @@ def test_render_shapes() -> None:
         np.testing.assert_array_equal(again["front"], imgs["front"])  # deterministic, renderer reused
     finally:
         s.close()
+
+
+def test_hold_freezes_at_measured_configuration(sim: UR5eSim) -> None:
+    sim.reset()
+    p0, quat = sim.fk(HOME_Q)
+    for k in range(100):  # moving at 0.1 m/s, then stop dead
+        sim.command_pose(p0 + np.array([0.1 * k * sim.dt, 0.0, 0.0]), quat, np.array([0.1, 0, 0, 0, 0, 0]))
+        sim.step()
+    sim.hold()
+    q_hold = sim.q_cmd
+    np.testing.assert_allclose(q_hold, sim.arm_q())
+    sim.step(250)
+    np.testing.assert_allclose(sim.arm_q(), q_hold, atol=2e-3)
+    assert np.abs(sim.arm_qd()).max() < 1e-2

@@ -57,7 +57,7 @@ def _positive3(v, what: str) -> tuple[float, float, float]:
 
 
 class Admittance:
-    """Per-axis admittance with virtual mass ``mass`` (kg) and ``inertia`` (kg·m²); see the module docstring."""
+    """Per-axis admittance, virtual mass ``mass`` (kg) and ``inertia`` (kg·m²); see the module docstring."""
 
     def __init__(
         self,
@@ -75,7 +75,8 @@ class Admittance:
             raise ValueError(f"dt must be a positive finite number of seconds, got {dt}")
         if not (zeta > 0.0 and zeta_rot > 0.0 and d_min >= 0.0 and d_min_rot >= 0.0):
             raise ValueError(
-                f"need zeta, zeta_rot > 0 and d_min, d_min_rot >= 0; got {zeta}, {zeta_rot}, {d_min}, {d_min_rot}"
+                "need zeta, zeta_rot > 0 and d_min, d_min_rot >= 0; "
+                f"got {zeta}, {zeta_rot}, {d_min}, {d_min_rot}"
             )
         if damping_reference not in DAMPING_REFERENCES:
             raise ValueError(
@@ -158,7 +159,27 @@ class Admittance:
             u2 += dt * (t2 - d5 * u2 - k5 * r2) / i2
             qe = _qmul(*_qexp(u0 * dt, u1 * dt, u2 * dt), qw, qx, qy, qz)
             q = _qmul(*qe, *qd)
-            self._commit(x, q, xd, vd, qd, wd, None, (u0, u1, u2), qe)
+            lim = self.limiter
+            if lim is None:
+                self._commit(x, q, xd, vd, qd, wd, None, (u0, u1, u2), qe)
+                return
+            # common path inlined: limiter, then re-sync only what was clipped
+            p0, p1, p2, clipped_t = lim.translate(*x)
+            q0, q1, q2, q3, clipped_r = lim.rotate(*q)
+            self.pos = (p0, p1, p2)
+            self.quat = (q0, q1, q2, q3)
+            self.vel = v = lim.vel
+            self.omega = w = lim.omega
+            if clipped_t:
+                self.e = [p0 - xd[0], p1 - xd[1], p2 - xd[2]]
+                self.ed = [v[0] - vd[0], v[1] - vd[1], v[2] - vd[2]]
+            if clipped_r:
+                qe = _qmul(q0, q1, q2, q3, qd[0], -qd[1], -qd[2], -qd[3])
+                rw = _qrot(*qe, *wd)
+                self.we = (w[0] - rw[0], w[1] - rw[1], w[2] - rw[2])
+            else:
+                self.we = (u0, u1, u2)
+            self.qe = qe
             return
         x0, v0 = self.pos, self.vel
         v = (

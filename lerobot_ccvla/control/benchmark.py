@@ -30,18 +30,19 @@ def _chunk(t0: float, n: int = 10, dt: float = 0.1, fz: float = 40.0) -> np.ndar
     return a
 
 
-def _median_us(fn, n: int, repeats: int) -> float:
+def _median_us(fn, n: int, repeats: int) -> tuple[float, float]:
+    """(median, min) over ``repeats`` batches of the mean µs per call in a batch of ``n`` calls."""
     per = []
     for _ in range(repeats):
         t0 = time.perf_counter_ns()
         for _ in range(n):
             fn()
         per.append((time.perf_counter_ns() - t0) / n / 1e3)
-    return statistics.median(per)
+    return statistics.median(per), min(per)
 
 
-def timing_table(n: int = 2000, repeats: int = 7) -> list[tuple[str, float]]:
-    """Median µs per call of the full step (each mode) and of its parts (variable mode)."""
+def timing_table(n: int = 2000, repeats: int = 7) -> list[tuple[str, tuple[float, float]]]:
+    """(median, min) µs per call of the full step (each mode) and of its parts (variable mode)."""
     rows = []
     q0 = action_rotvec_to_quat([0.0, 0.0, 0.0])
     rng = np.random.default_rng(0)
@@ -65,7 +66,7 @@ def timing_table(n: int = 2000, repeats: int = 7) -> list[tuple[str, float]]:
     c = VGACC(VGACCConfig(mode="variable"))
     c.reset(0.0, [0.4, 0.1, 0.0], q0, 0.05)
     c.set_chunk(_chunk(0.0), 0.0, 0.1)
-    tr, adm, law, ramp, filt, lim = c.traj, c.admittance, c.law, c.ramp, c.wrench_filter, c.limiter
+    tr, adm, law, ramp, filt = c.traj, c.admittance, c.law, c.ramp, c.wrench_filter
     s = tr._sample(0.0123)
     w = wr[0].tolist()
     K = [1000.0, 2500.0, 400.0, 100.0, 100.0, 100.0]
@@ -117,7 +118,7 @@ def timing_table(n: int = 2000, repeats: int = 7) -> list[tuple[str, float]]:
 def wipe_surrogate(
     mode: str, law: str = "directional", dz: float = 0.0, ke: float = 1e5, mu: float = 0.3
 ) -> dict:
-    """Run the numpy wiping surrogate; returns normal-force MAE (%) and lateral path error (mm) in the stroke."""
+    """Run the numpy wiping surrogate; returns normal-force MAE (%) and lateral path error (mm)."""
     cfg = VGACCConfig(mode=mode, stiffness_law=law)
     c = VGACC(cfg)
     dt = cfg.dt
@@ -140,9 +141,9 @@ def wipe_surrogate(
     vx = 0.0
     for k in range(steps):
         t = k * dt
-        if k % int(round(1.0 / dt)) == 0:  # a 10-action chunk every second, like the policy
+        if k % int(round(1.0 / fps / dt)) == 0:  # one action per policy period, as send_action streams them
             j = int(round(t * fps))
-            c.set_chunk(A[j : j + 10], t, 1.0 / fps)
+            c.set_chunk(A[j : j + 1], t, 1.0 / fps)
         fn = ke * max(0.0, -p[2])
         o = c.step(t, np.array([-mu * fn * np.tanh(vx / 0.002), 0.0, fn, 0.0, 0.0, 0.0]))
         p = o.pos
@@ -168,15 +169,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--wipe", action="store_true", help="also run the numpy wiping surrogate")
     args = ap.parse_args(argv)
     n, rep = (300, 3) if args.quick else (2000, 7)
-    print(f"VG-ACC timing (median µs per call, {rep} repeats × {n} calls)")
-    print(f"{'part':64s} {'µs':>8s}")
-    for name, us in timing_table(n, rep):
-        print(f"{name:64s} {us:8.2f}")
+    print(f"VG-ACC timing (µs per call: median and min over {rep} batches of {n} calls; min ≈ an idle CPU)")
+    print(f"{'part':64s} {'median':>8s} {'min':>8s}")
+    for name, (med, best) in timing_table(n, rep):
+        print(f"{name:64s} {med:8.2f} {best:8.2f}")
     if args.wipe:
         offs = (0.0, -0.005, 0.005, -0.010, 0.010)
-        print(
-            "\nWiping surrogate: normal-force MAE % | mean / max lateral path error mm  (dz = x_d offset along normal)"
-        )
+        print("\nWiping surrogate: normal-force MAE % | mean/max lateral error mm (dz: x_d offset on normal)")
         print(f"{'mode':24s}" + "".join(f"{f'dz={d * 1e3:+.0f} mm':>24s}" for d in offs))
         combos = [
             ("fixed_low", "directional"),

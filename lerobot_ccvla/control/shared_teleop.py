@@ -20,7 +20,11 @@ includes the tool's inertial force; see the sim notes §9). It is therefore real
     M ẍ + D ẋ + K_adm (x − x_h) = F_ext,        D = 2ζ√(K_adm M),  M ≥ 5 kg,
 
 i.e. VG-ACC with a fixed translational stiffness ``K = K_adm``, target ``x_d = x_h`` (the operator's pose)
-and no feed-forward (F_d = 0), run at the 500 Hz control rate with VG-ACC's rate limits. Its static solution
+and no feed-forward (F_d = 0), run at the 500 Hz control rate with VG-ACC's rate limits. The damper acts on
+the robot's own velocity (VG-ACC's ``damping_reference="absolute"``), not on ẋ − ẋ_h: in contact the force
+then depends only on *where* the operator is (K_adm (x − x_h)), not on how fast the device moves, which with
+the relative damper added D·ẋ_h (40 N at 9 cm/s) and tripped the stop; in free space the robot follows x_h
+through a first-order lag D/K_adm (0.4 s at the defaults), which the operator closes visually. Its static solution
 is exactly the paper's shifted reference ``x = x_h + K_adm⁻¹ F_ext``; the mass and damper only low-pass the
 shift (a stable, filtered version of the same law). Closing the loop through the environment,
 ``F_ext = K_e (x_e − x)`` gives ``F_ext = K_e (I + K_e K_adm⁻¹)⁻¹ (x_e − x_h)``: the paper's K_enew.
@@ -97,6 +101,7 @@ def shared_controller_config(
         k_max=float(k_adm),
         k_min=min(base.k_min, float(k_adm)),
         k_init=None,
+        damping_reference="absolute",
         k_rot=base.k_rot if k_adm_rot is None else float(k_adm_rot),
         admittance_lpf_hz=wrench_lpf_hz,
     )

@@ -258,7 +258,7 @@ class DirectionalStiffnessLaw(_BoundedLaw):
 
 
 def make_stiffness_law(name: str, **params):
-    """Build a law by name (``"directional"``, ``"paper"``, ``"paper_ema"``); ``params`` as the classes take."""
+    """Build a law by name (``"directional"``, ``"paper"``, ``"paper_ema"``); ``params`` go to the class."""
     if name == "paper":
         return PaperStiffnessLaw(filter="fir2", **params)
     if name == "paper_ema":

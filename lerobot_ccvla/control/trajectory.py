@@ -64,7 +64,7 @@ class TrajectoryLayer:
 
     # -- setup ----------------------------------------------------------------------------------
     def reset(self, t: float, pos, quat, gripper: float, wrench=None) -> None:
-        """Hold ``pos`` (3,) m, ``quat`` (4,), ``gripper`` m and ``wrench`` (6,) (default zeros) from time ``t``."""
+        """Hold ``pos`` (3,) m, ``quat`` (4,), ``gripper`` m, ``wrench`` (6,) (default zeros) from ``t``."""
         t = _finite_float(t, "t")
         p = _vec(pos, 3, "pos").tolist()
         q = _unit_quat(quat, "quat")

@@ -132,7 +132,8 @@ class VGACCConfig:
                 len(v) == 3 and all(math.isfinite(x) and x > 0 for x in v),
                 f"{name}={v!r} must be 3 positive values",
             )
-        for name in ("d_min", "d_min_rot", "lam", "alpha_min", "f_demand_off", "f_contact_off", "t_contact_on",
+        for name in ("d_min", "d_min_rot", "lam", "alpha_min", "f_demand_off", "f_contact_off",
+                     "t_contact_on",
                      "t_release", "ff_ramp_s"):  # fmt: skip
             v = getattr(self, name)
             need(math.isfinite(v) and v >= 0, f"{name}={v!r} must be >= 0")
@@ -249,7 +250,7 @@ class VGACC:
 
     # -- lifecycle ------------------------------------------------------------------------------
     def reset(self, t: float, pos, quat, gripper: float) -> None:
-        """Start at the measured pose ``pos`` (3,) m, ``quat`` (4,) and ``gripper`` width (m) at time ``t`` (s).
+        """Start at the measured pose ``pos`` (3,) m, ``quat`` (4,), ``gripper`` width (m) at time ``t`` (s).
 
         Holds that pose, F_d = 0, K per the mode (the paper's law: K_min), clears faults and the stop.
         """
@@ -273,7 +274,7 @@ class VGACC:
         self._ready = True
 
     def set_chunk(self, actions, t_start: float, dt: float) -> bool:
-        """Execute a chunk ``actions`` (N, 13) (action convention), action i reached at ``t_start + (i+1)·dt``.
+        """Execute ``actions`` (N, 13) (action convention); action i is reached at ``t_start + (i+1)·dt``.
 
         Returns False when the chunk was not taken: while the protective stop is latched (ignored), or when
         it holds NaN/Inf (the current target is then held and a fault is reported). Wrong shapes or a bad
@@ -286,7 +287,8 @@ class VGACC:
         if a.ndim == 2 and a.shape[1] == ACTION_DIM and a.shape[0] >= 1 and not np.all(np.isfinite(a)):
             self.traj.hold_current(float(t_start))
             self._fault = self._pending_fault = (
-                f"nonfinite_action: chunk with NaN/Inf at (row, col) {np.argwhere(~np.isfinite(a))[:3].tolist()} "
+                "nonfinite_action: chunk with NaN/Inf at (row, col) "
+                f"{np.argwhere(~np.isfinite(a))[:3].tolist()} "
                 "rejected; holding the current target"
             )
             return False

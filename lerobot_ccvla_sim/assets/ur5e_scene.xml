@@ -14,7 +14,8 @@
     the measuring point), palm 0.045-0.095, fingers 0.095-0.205. The "tcp" site is the centre between the
     finger pads at 0.190 (pads span 0.175-0.205, so closed fingers protrude 15 mm beyond the TCP).
     "tool_mount" has the TCP frame; tools a task attaches there become part of the F/T subtree.
-  * Table top at z = 0 (the robot stands on it): the home TCP is 0.298 m above the table.
+  * Table top at z = 0 by default (SimConfig.table_top_z): the home TCP is 0.298 m above it. The robot base
+    stands on a pedestal beside the table's near edge (x = 0.12).
 
   Compliance that is deliberate: joint servos kp 20000 / 5000 N m/rad (TCP stiffness ~1e5 N/m), finger pads
   solref 0.05 (soft, avoids sliding chatter), table solref 0.005 (rigid).
@@ -63,8 +64,11 @@
     <light name="fill" pos="-0.5 0.8 1.5" dir="0.5 -0.3 -1" directional="true" castshadow="false"
            diffuse="0.3 0.3 0.3" specular="0 0 0"/>
     <geom name="floor" type="plane" pos="0 0 -0.75" size="3 3 0.1" rgba="0.42 0.44 0.47 1"/>
-    <geom name="table" type="box" pos="0.4 0.1 -0.025" size="0.6 0.6 0.025" rgba="0.62 0.55 0.45 1"
+    <!-- Table in front of the robot, top at z = 0 (sim_core.SimConfig.table_top_z moves it, e.g. for the OOD
+         variants); the robot stands on its own pedestal, so a lowered table leaves the robot where it is. -->
+    <geom name="table" type="box" pos="0.56 0.125 -0.025" size="0.44 0.575 0.025" rgba="0.62 0.55 0.45 1"
           solref="0.005 1"/>
+    <geom name="pedestal" type="cylinder" pos="0 0 -0.375" size="0.09 0.375" rgba="0.3 0.3 0.32 1"/>
     <!-- Front camera: fixed, 0.75 m from (0.5, 0.13, 0.2), looking back at the robot, 30 deg down. -->
     <camera name="front" pos="1.15 0.13 0.58" xyaxes="0 1 0 -0.5047 0 0.8633" fovy="55"/>
 

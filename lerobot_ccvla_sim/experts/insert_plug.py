@@ -1,4 +1,4 @@
-"""Scripted PI expert: approach from a noisy hole estimate, feel the face, spiral-search with force, push home.
+"""Scripted PI expert: approach a noisy hole estimate, feel the face, spiral-search with force, push home.
 
 It acts only through 13-D actions (pose target, gripper, feed-forward wrench F_d) executed by VG-ACC, one
 per policy step, and reacts to the **measured** signals of the session.
@@ -6,7 +6,7 @@ per policy step, and reacts to the **measured** signals of the session.
 What it uses, exactly
 ---------------------
 * At reset, once, from the privileged state: the socket's face centre and yaw, perturbed like an operator's
-  visual estimate: the hole-pattern centre gets a lateral error of ``|e| ∈ [1.5, 3.5]`` mm in a random
+  visual estimate: the hole-pattern centre gets a lateral error of ``|e| ∈ [2, 4]`` mm in a random
   direction (well beyond the 0.75 mm clearance, so straight descent fails and the search is needed), the
   face height ±2 mm, the yaw N(0, 0.25°). This estimate places the *approach* waypoint: pin tips 12 mm above
   the estimated face, over the estimated hole centre.
@@ -40,7 +40,7 @@ from lerobot_ccvla.control.rotations import action_rotvec_to_quat, slerp
 from lerobot_ccvla_sim.experts.base import Expert
 from lerobot_ccvla_sim.session import SimSession, action_from_pose
 
-EST_ERR_RANGE = (0.0015, 0.0035)  # m, lateral error of the operator's hole estimate
+EST_ERR_RANGE = (0.002, 0.004)  # m, lateral error of the operator's hole estimate
 EST_Z_ERR = 0.002  # m, ± error of the face-height estimate
 EST_YAW_STD = math.radians(0.25)  # rad
 APPROACH_GAP = 0.012  # m, pin tips above the estimated face at the end of the approach
@@ -67,8 +67,8 @@ class InsertPlugExpert(Expert):
 
     Args:
         hole_error: fixed lateral error (2,) m of the hole estimate (base frame), or None for a random one
-            (``EST_ERR_RANGE``, random direction) drawn from the episode rng. Yaw and height errors stay random
-            unless ``noise`` is False.
+            (``EST_ERR_RANGE``, random direction) drawn from the episode rng. Yaw and height errors stay
+            random unless ``noise`` is False.
         search: spiral-search after contact; False = straight push at the estimate (for ablations/tests).
         noise: False = exact yaw and face height (the lateral error still follows ``hole_error``).
     """
@@ -158,15 +158,16 @@ class InsertPlugExpert(Expert):
                 turns, r = 0.0, 0.0
             th = 2 * math.pi * turns + self._phase_offset
             self.spiral_r = max(self.spiral_r, r)
-            self._target = np.array([self.contact_xy[0] + r * math.cos(th), self.contact_xy[1] + r * math.sin(th),
-                                     self.z_contact - 0.001])
+            cx, cy = self.contact_xy
+            self._target = np.array([cx + r * math.cos(th), cy + r * math.sin(th), self.z_contact - 0.001])
             if pos[2] < self.z_contact - DROP:
                 self._target = np.array([pos[0], pos[1], self.z_contact - 0.001])
                 self._goto("push")
         elif self.phase == "push":
             wrench[2] = F_PUSH
             s = min(1.0, self._t / PUSH_S)
-            self._target = np.array([self._target[0], self._target[1], self.z_contact - 0.001 - s * (PUSH_DEPTH - 0.001)])
+            z = self.z_contact - 0.001 - s * (PUSH_DEPTH - 0.001)
+            self._target = np.array([self._target[0], self._target[1], z])
             if pos[2] < self.z_contact - SEATED:
                 self._goto("hold")
         elif self.phase == "hold":

@@ -1,5 +1,6 @@
-"""Scripted OW expert: grasp the handle, pull the sash open along its arc (OW-1), release, brace the closed
-fingers against the sash's outer face next to the free-edge lip and push it tangentially to full opening (OW-2).
+"""Scripted OW expert: grasp the handle, pull the sash open along its arc (OW-1), release, brace the
+closed fingers against the sash's outer face next to the free-edge lip and push it tangentially to full
+opening (OW-2).
 
 It acts only through VG-ACC actions (13-D: TCP pose target, gripper width, desired wrench); it reads the
 privileged scene state (hinge pose, sash dimensions) and the measured window angle, never writes to the sim.
@@ -50,6 +51,7 @@ class _Segment:
 
     duration: float
     fn: Callable[[float], Pose]
+    name: str
     shape: bool = True
 
 
@@ -67,8 +69,12 @@ def _line(p0: Pose, p1: Pose) -> Callable[[float], Pose]:
     from lerobot_ccvla.control.rotations import slerp
 
     def fn(s: float) -> Pose:
-        return (p0[0] + s * (p1[0] - p0[0]), slerp(p0[1], p1[1], s), p0[2] + s * (p1[2] - p0[2]),
-                p0[3] + s * (p1[3] - p0[3]))
+        return (
+            p0[0] + s * (p1[0] - p0[0]),
+            slerp(p0[1], p1[1], s),
+            p0[2] + s * (p1[2] - p0[2]),
+            p0[3] + s * (p1[3] - p0[3]),
+        )
 
     return fn
 
@@ -76,7 +82,9 @@ def _line(p0: Pose, p1: Pose) -> Callable[[float], Pose]:
 class OpenWindowExpert(Expert):
     """Scripted two-phase window opener; see the module docstring."""
 
-    def __init__(self, noise: bool = True, pull_deg: float | None = None, push_deg: float | None = None) -> None:
+    def __init__(
+        self, noise: bool = True, pull_deg: float | None = None, push_deg: float | None = None
+    ) -> None:
         self.noise = noise
         self._pull_deg = pull_deg
         self._push_deg = push_deg
@@ -92,7 +100,9 @@ class OpenWindowExpert(Expert):
         self.p = p
         n = 1.0 if self.noise else 0.0
         self.speed = 1.0 + n * rng.uniform(-0.2, 0.2)
-        self.grasp_off = n * rng.uniform([-0.003, -0.002, -0.002], [0.003, 0.002, 0.002])  # radial, tangential, z
+        self.grasp_off = n * rng.uniform(
+            [-0.003, -0.002, -0.002], [0.003, 0.002, 0.002]
+        )  # radial, tangential, z
         self.pull_deg = self._pull_deg if self._pull_deg is not None else 36.0 + n * rng.uniform(-4.0, 4.0)
         self.push_deg = self._push_deg if self._push_deg is not None else 92.0 + n * rng.uniform(-4.0, 4.0)
         self.push_r = p["push_r"] + n * rng.uniform(-0.01, 0.01)
@@ -107,6 +117,11 @@ class OpenWindowExpert(Expert):
     @property
     def done(self) -> bool:
         return self._done
+
+    @property
+    def segment(self) -> str:
+        """Name of the motion segment being executed ("approach", ..., "pull", ..., "push", ..., "done")."""
+        return self._segments[0].name if self._segments else "done"
 
     # ------------------------------------------------------------------ geometry helpers
     def _yaw(self, theta: float) -> float:
@@ -145,11 +160,11 @@ class OpenWindowExpert(Expert):
             return self._handle(th), _quat(self._yaw(th), self.tilt), 0.0, w
 
         self._segments = [
-            _Segment(self._dur(max(1.2, dist / 0.12)), _line(start, above)),
-            _Segment(self._dur(1.0), _line(above, at)),
-            _Segment(self._dur(0.6), _line(at, closed)),
-            _Segment(0.3, _line(closed, closed)),
-            _Segment(self._dur(0.6 + th1 * self.p["handle_r"] / 0.05), pull),
+            _Segment(self._dur(max(1.2, dist / 0.12)), _line(start, above), "approach"),
+            _Segment(self._dur(1.0), _line(above, at), "descend"),
+            _Segment(self._dur(0.6), _line(at, closed), "close"),
+            _Segment(0.3, _line(closed, closed), "settle"),
+            _Segment(self._dur(0.6 + th1 * self.p["handle_r"] / 0.05), pull, "pull"),
         ]
 
     def _plan_release_and_push(self) -> None:
@@ -180,13 +195,13 @@ class OpenWindowExpert(Expert):
 
         arc = (th_goal - th) * self.push_r
         self._segments = [
-            _Segment(0.4, _line(hold, hold)),
-            _Segment(self._dur(0.5), _line(hold, released)),
-            _Segment(self._dur(0.8), _line(released, lifted)),
-            _Segment(self._dur(1.2), _line(lifted, over)),
-            _Segment(self._dur(1.0), _line(over, down)),
-            _Segment(self._dur(0.6), _line(down, touch)),
-            _Segment(self._dur(0.6 + arc / 0.05), push, shape=False),
+            _Segment(0.4, _line(hold, hold), "hold"),
+            _Segment(self._dur(0.5), _line(hold, released), "release"),
+            _Segment(self._dur(0.8), _line(released, lifted), "lift"),
+            _Segment(self._dur(1.2), _line(lifted, over), "move_over"),
+            _Segment(self._dur(1.0), _line(over, down), "descend_gap"),
+            _Segment(self._dur(0.6), _line(down, touch), "touch"),
+            _Segment(self._dur(0.6 + arc / 0.05), push, "push", shape=False),
         ]
 
     def _plan_retreat(self) -> None:
@@ -196,11 +211,16 @@ class OpenWindowExpert(Expert):
         top = self.p["sash_top_z"]
         u_touch = self.p["sash_half_thickness"] + FINGER_HALF_Y
         here = (self.task.sash_point(th, u_touch, self.push_r, top - PUSH_Z_BELOW_TOP), q_th, 0.0, zero)
-        back = (self.task.sash_point(th, u_touch + 0.03, self.push_r, top - PUSH_Z_BELOW_TOP), q_th, 0.0, zero)
+        back = (
+            self.task.sash_point(th, u_touch + 0.03, self.push_r, top - PUSH_Z_BELOW_TOP),
+            q_th,
+            0.0,
+            zero,
+        )
         up = (self.task.sash_point(th, u_touch + 0.03, self.push_r, top + LIFT), q_th, 0.0, zero)
         self._segments = [
-            _Segment(self._dur(0.6), _line(here, back)),
-            _Segment(self._dur(0.8), _line(back, up)),
+            _Segment(self._dur(0.6), _line(here, back), "back_off"),
+            _Segment(self._dur(0.8), _line(back, up), "lift_away"),
         ]
 
     # ------------------------------------------------------------------ acting
@@ -229,4 +249,4 @@ class OpenWindowExpert(Expert):
         else:
             self._done = True
             last = self._segments[-1]
-            self._segments = [_Segment(1e9, _line(last.fn(1.0), last.fn(1.0)))]
+            self._segments = [_Segment(1e9, _line(last.fn(1.0), last.fn(1.0)), "done")]

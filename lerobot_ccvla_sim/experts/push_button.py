@@ -35,9 +35,9 @@ from lerobot_ccvla_sim.session import SimSession, action_from_pose
 
 AIM_NOISE = 0.003  # m, max lateral aim error per axis
 PRESS_BELOW_LATCH = 0.0015  # m, pose target below the latch depth
-ARM_FORCE = 15.0  # N, commanded fz above which click detection is armed
+ARM_FORCE = 16.0  # N, commanded fz above which click detection is armed
 F_SEAT = 12.0  # N, feed-forward while seating on the cap
-T_SEAT = 0.8  # s, seating time before the push ramp
+T_SEAT = 1.2  # s, seating time before the push ramp (the demanded axis reaches K_min first)
 DROP_BLOCK = 2.0  # N, block-mean drop below the running max that counts as the click
 DROP_NOW = 5.0  # N, filtered-wrench drop below the running max that counts as the click
 PRESS_TIMEOUT = 5.0  # s in the press phase before withdrawing without a click

@@ -30,7 +30,9 @@ priority 1 so their parameters govern. Collision bits keep the contact count bou
   box at the face (conaffinity 8): seated, the head rests on four point contacts instead of dozens of
   box-box contacts (the 114-contact pitfall of the notes). The handle and head are visual only.
 
-Worst case measured: ``MAX_CONTACTS`` (a test asserts ``d.ncon`` stays within it during insertion).
+Measured over 150 expert episodes: 2-12 contacts at any 500 Hz tick (mean of the per-episode maxima ≈ 5.5);
+the documented bound is ``MAX_CONTACTS`` = 24 (a test asserts ``d.ncon`` stays within it during insertion).
+The whole 500 Hz loop (VG-ACC + IK + physics) runs at RTF ≈ 3-4.5 on one shared CPU core.
 
 Success rule (:meth:`InsertPlugTask.is_success`)
 ------------------------------------------------
@@ -42,8 +44,8 @@ Variants (start poses; the plug always starts tool-down, yawed near the socket's
 -----------------------------------------------------------------------------------
 * ``"base"`` (PI-base): pin tips 8-11 cm above the face, the hole pattern 3.5-6 cm away laterally on the
   wrist camera's side (tool −x), so the socket's insert is **visible** in the wrist camera.
-* ``"pro"`` (PI-pro, the paper's "proximal start"): pin tips 2-3.5 cm above the face and the pattern
-  0.8-2.5 cm away laterally on the side away from the camera (tool +x): 2.2-4.2 cm from the holes, but the
+* ``"pro"`` (PI-pro, the paper's "proximal start"): pin tips 2-3.2 cm above the face and the pattern
+  1.2-2.5 cm away laterally on the side away from the camera (tool +x): 2.3-4.2 cm from the holes, but the
   plug head hides the insert from the off-axis wrist camera (fovy 90, 7.5 cm off the tool axis), so the
   socket's holes are **not visible** at reset (checked with a segmentation render). The panel around the
   insert stays visible; "socket" pixels means the insert and its holes (:meth:`socket_geom_ids`).
@@ -82,8 +84,9 @@ STOP_R = 0.002  # m, radius of the head's stop spheres
 GRIP_WIDTH = 2 * HANDLE_HALF[1] + 0.002  # m
 SUCCESS_DEPTH = 0.015  # m
 LATERAL_TOL = CLEARANCE + 0.0005  # m
-MAX_CONTACTS = 40  # documented bound on d.ncon during insertion (pins + stops + arm/table)
+MAX_CONTACTS = 24  # documented bound on d.ncon during insertion (measured max 12 in 150 expert episodes)
 RIGID_SOLREF = (0.005, 1.0)
+STOP_SOLREF = (0.02, 1.0)  # the head's rim (a rubber seal): softer, so seating is not a 1 ms 100 N spike
 FRICTION = (0.3, 0.005, 0.0001)
 START = {  # per variant: pin-tip height above the face (m), lateral offset socket − TCP in the tool frame (m)
     "base": {"gap": (0.08, 0.11), "dx": (-0.06, -0.035), "dy": (-0.03, 0.03), "yaw": math.radians(10.0)},
@@ -119,7 +122,8 @@ def face_boxes(half: tuple[float, float], holes: list[tuple[float, float, float]
             last = i == len(xs) - 2
             if run_start is not None and (not solid or last):
                 end = x1 if solid else x0
-                boxes.append((0.5 * (run_start + end), 0.5 * (y0 + y1), 0.5 * (end - run_start), 0.5 * (y1 - y0)))
+                cx, hx = 0.5 * (run_start + end), 0.5 * (end - run_start)
+                boxes.append((cx, 0.5 * (y0 + y1), hx, 0.5 * (y1 - y0)))
                 run_start = None
     return boxes
 
@@ -145,7 +149,8 @@ class InsertPlugTask(Task):
 
     # ------------------------------------------------------------------ scene
     def build(self, spec: mujoco.MjSpec) -> None:
-        box, sphere, capsule = mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_SPHERE, mujoco.mjtGeom.mjGEOM_CAPSULE
+        g = mujoco.mjtGeom
+        box, sphere, capsule = g.mjGEOM_BOX, g.mjGEOM_SPHERE, g.mjGEOM_CAPSULE
         world = spec.worldbody
         cx, cy = SOCKET_CENTER_XY
         ped_h = (FACE_Z - HOLE_DEPTH - 0.004) / 2
@@ -181,14 +186,16 @@ class InsertPlugTask(Task):
                       friction=list(FRICTION))
 
         plug = spec.body("tool_mount").add_body(name="pi_plug", pos=[0, 0, 0])
-        plug.add_geom(name="pi_plug_handle", type=box, size=list(HANDLE_HALF), pos=[0, 0, 0.017 - HANDLE_HALF[2]],
-                      rgba=[0.92, 0.55, 0.1, 1], mass=0.05, contype=0, conaffinity=0)
-        plug.add_geom(name="pi_plug_head", type=box, size=list(HEAD_HALF), pos=[0, 0, HEAD_BOTTOM - HEAD_HALF[2]],
-                      rgba=[0.95, 0.6, 0.12, 1], mass=0.05, contype=0, conaffinity=0)
+        plug.add_geom(name="pi_plug_handle", type=box, size=list(HANDLE_HALF), rgba=[0.92, 0.55, 0.1, 1],
+                      pos=[0, 0, 0.017 - HANDLE_HALF[2]], mass=0.05, contype=0, conaffinity=0)
+        plug.add_geom(name="pi_plug_head", type=box, size=list(HEAD_HALF), rgba=[0.95, 0.6, 0.12, 1],
+                      pos=[0, 0, HEAD_BOTTOM - HEAD_HALF[2]], mass=0.05, contype=0, conaffinity=0)
         for k, (sx, sy) in enumerate([(1, 1), (1, -1), (-1, 1), (-1, -1)]):
+            x, y = sx * (HEAD_HALF[0] - 0.004), sy * (HEAD_HALF[1] - 0.004)
             plug.add_geom(name=f"pi_plug_stop_{k}", type=sphere, size=[STOP_R, 0, 0], group=3, mass=0.001,
-                          pos=[sx * (HEAD_HALF[0] - 0.004), sy * (HEAD_HALF[1] - 0.004), HEAD_BOTTOM - STOP_R],
-                          contype=BIT_STOP, conaffinity=0, solref=list(RIGID_SOLREF), friction=list(FRICTION))
+                          pos=[x, y, HEAD_BOTTOM - STOP_R],
+                          contype=BIT_STOP, conaffinity=0, solref=list(STOP_SOLREF), friction=list(FRICTION),
+                          priority=1)
         for i, (x, y, r) in enumerate(PINS):
             plug.add_geom(name=f"pi_pin_{i}", type=capsule, size=[r, 0, 0], mass=0.005,
                           fromto=[x, y, HEAD_BOTTOM - 0.003, x, y, TIP_OFFSET - r], rgba=[0.8, 0.7, 0.35, 1],
@@ -247,7 +254,7 @@ class InsertPlugTask(Task):
 
     # ------------------------------------------------------------------ geometry queries
     def pin_depths(self) -> np.ndarray:
-        """(3,) depth of each pin tip below its hole's entrance along the face normal (m; < 0 above the face)."""
+        """(3,) depth of each pin tip below its hole's entrance along the face normal (m; < 0 = above)."""
         d = self._data
         return (d.site_xpos[self._ent_sids, 2] - d.site_xpos[self._tip_sids, 2]).copy()
 
@@ -263,7 +270,8 @@ class InsertPlugTask(Task):
 
     # ------------------------------------------------------------------ outcome
     def is_success(self) -> bool:
-        return bool(np.all(self.pin_depths() >= SUCCESS_DEPTH) and np.all(self.pin_lateral_errors() <= LATERAL_TOL))
+        deep = np.all(self.pin_depths() >= SUCCESS_DEPTH)
+        return bool(deep and np.all(self.pin_lateral_errors() <= LATERAL_TOL))
 
     def metrics(self) -> dict[str, float]:
         depths = self.pin_depths()

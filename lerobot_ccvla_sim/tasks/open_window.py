@@ -10,17 +10,18 @@ rotating with the joint) local +y runs along the sash from the hinge to the free
 the outer face's normal (away from the robot when closed); a sash point (u, v) is at
 ``hinge + Rz(φ + θ)·(u, v)``.
 
-* **Handle:** a vertical capsule post (radius ``HANDLE_RADIUS``) that sticks **up** from the sash's top rail
-  at ``HANDLE_R`` from the hinge. It is grasped from above with the tool pointing down and the fingers
-  closing *along the sash* (tool y ∥ the radial direction), so the arm needs only a yaw ``ψ = φ + θ``
-  about base z while it pulls: no large reorientation for the DLS IK, and the whole task stays near
-  tool-down. Why this layout (and not a roof light): a horizontal hinge would tilt a rigidly grasped
-  handle by the full opening angle (tens of degrees of tool tilt); a vertical hinge with an upright post
-  keeps the tool vertical. The finger-closing axis is radial on purpose: the tangential pull (a few N:
-  hinge friction / lever arm) is carried by pad friction, while a *radial* load — what a straight,
-  stiff pull produces once the handle leaves the straight line — is carried by the pads' normal force
-  (form closure) and therefore reaches the arm: a straight pull at K = 2500 trips the 75 N protective
-  stop, as on the real arm.
+* **Handle:** a horizontal bar (capsule, radius ``HANDLE_RADIUS``) running *along* the sash on two
+  standoffs on top of the top rail, centred ``HANDLE_R`` from the hinge. It is grasped from above with the
+  tool pointing down and the fingers closing *across* the sash (tool y ∥ the opening direction), so the
+  arm needs only a yaw ``ψ = φ + θ − 90°`` about base z while it pulls: no large reorientation for the DLS
+  IK, the whole task stays near tool-down. Why this layout (and not a roof light): a horizontal hinge
+  would tilt a rigidly grasped handle by the full opening angle (tens of degrees of tool tilt); a vertical
+  hinge with a handle on the top rail keeps the tool vertical. The pull along the arc is carried by the
+  pads' *normal* force (form closure; the gripper servo holds up to its ≈30 N closing force), and the
+  standoffs — wider than the gripped bar — stop the fingers from sliding along the bar: a *radial* load,
+  which a straight, stiff pull produces as soon as the handle leaves the straight line, reaches the arm
+  instead of slipping, so a straight pull at K = 2500 trips the 75 N protective stop (as on the real
+  arm), while the compliant modes yield.
 * **Edge (OW-2):** the sash's outer face near the free edge is the push surface, and a dedicated lip
   geom ``ow_edge`` (a flat bar standing ``EDGE_PROUD`` proud of the outer face along the free edge)
   keeps a bracing gripper from sliding off the edge. After OW-1 the gap between sash and frame lets the
@@ -36,8 +37,9 @@ finger pads keep their soft contact (solref 0.05 1, μ = 1, priority 1, from the
 friction and pad compliance govern the grasp and the push. ``<exclude>`` frame–sash so the hinge edge never
 rubs against the jambs (the joint range provides the stops).
 
-Grasp: **friction grasp** (no weld): the pads close on the post with the gripper servo's force
-(kp 2000 N/m × the post's radius ≈ 28 N per pad; the servo's force limit is 40 N).
+Grasp: **friction grasp** (no weld, no ``eq_active``): the soft pads (μ = 1) close on the bar with the
+gripper servo's force (kp 2000 N/m × the finger travel left at the bar, ≈ 30 N in total; the servo's
+force limit is 40 N). Pad friction holds the bar vertically; the pull itself is along the pad normal.
 
 Randomised at reset (from the reset rng): the hinge position (±2.5 cm in x and y), the frame yaw
 (±4°), and the arm's start pose (TCP ±3 cm, ±2 cm height, small tilt).
@@ -78,7 +80,11 @@ HANDLE_R = 0.19  # handle post distance from the hinge, m
 HANDLE_RADIUS = 0.015  # bar radius, m (grasp force ≈ kp 2000 N/m × the finger travel left ≈ 30 N in total)
 HANDLE_HALF_LEN = 0.03  # half the bar's free length between the standoffs, m
 HANDLE_HEIGHT = 0.03  # bar axis above the top rail, m
-STANDOFF_HALF = (0.008, 0.006, 0.045 / 2)  # half sizes (across, along the sash, up), m
+STANDOFF_HALF = (
+    0.028,
+    0.006,
+    0.045 / 2,
+)  # half sizes (across, along the sash, up), m: wider than the gripped bar
 EDGE_PROUD = 0.012  # lip height above the outer face, m
 EDGE_WIDTH = 0.012  # lip width along the sash, m
 PUSH_R = SASH_WIDTH - 0.045  # where a bracing gripper's centre should sit along the sash, m
@@ -114,54 +120,138 @@ class OpenWindowTask(Task):
 
     # ------------------------------------------------------------------ scene
     def build(self, spec: mujoco.MjSpec) -> None:
-        box, cap, cyl = mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_CYLINDER
+        box, cap, cyl = (
+            mujoco.mjtGeom.mjGEOM_BOX,
+            mujoco.mjtGeom.mjGEOM_CAPSULE,
+            mujoco.mjtGeom.mjGEOM_CYLINDER,
+        )
         frame = spec.worldbody.add_body(name="ow_frame", pos=[HINGE_XY[0], HINGE_XY[1], 0.0])
         wood = [0.55, 0.42, 0.3, 1]
         z0, z1 = SASH_Z
         zc, zh = (z0 + z1) / 2, (z1 - z0) / 2
         common = dict(contype=1, conaffinity=1, solref=list(RIGID), friction=[0.5, 0.005, 0.0001], rgba=wood)
         sill_len = SASH_WIDTH + 0.08
-        frame.add_geom(name="ow_sill", type=box, pos=[0, SASH_WIDTH / 2, (z0 - 0.004) / 2],
-                       size=[0.04, sill_len / 2, (z0 - 0.004) / 2], **common)
-        frame.add_geom(name="ow_jamb_hinge", type=box, pos=[0.005, -0.025, zc], size=[0.015, 0.015, zh], **common)
-        frame.add_geom(name="ow_jamb_free", type=box, pos=[0.005, SASH_WIDTH + 0.02, zc], size=[0.015, 0.015, zh],
-                       **common)
+        frame.add_geom(
+            name="ow_sill",
+            type=box,
+            pos=[0, SASH_WIDTH / 2, (z0 - 0.004) / 2],
+            size=[0.04, sill_len / 2, (z0 - 0.004) / 2],
+            **common,
+        )
+        frame.add_geom(
+            name="ow_jamb_hinge", type=box, pos=[0.005, -0.025, zc], size=[0.015, 0.015, zh], **common
+        )
+        frame.add_geom(
+            name="ow_jamb_free",
+            type=box,
+            pos=[0.005, SASH_WIDTH + 0.02, zc],
+            size=[0.015, 0.015, zh],
+            **common,
+        )
         # the stop strips the sash closes against (visual only: the joint range is the stop)
         for y, name in ((0.005, "ow_stop_hinge"), (SASH_WIDTH - 0.005, "ow_stop_free")):
-            frame.add_geom(name=name, type=box, pos=[SASH_HALF_T + 0.004, y, zc], size=[0.004, 0.006, zh],
-                           contype=0, conaffinity=0, rgba=[0.45, 0.33, 0.22, 1])
+            frame.add_geom(
+                name=name,
+                type=box,
+                pos=[SASH_HALF_T + 0.004, y, zc],
+                size=[0.004, 0.006, zh],
+                contype=0,
+                conaffinity=0,
+                rgba=[0.45, 0.33, 0.22, 1],
+            )
         sash = frame.add_body(name="ow_sash", pos=[0, 0, 0])
-        sash.add_joint(name="ow_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, 1],
-                       range=[0.0, math.radians(HINGE_RANGE_DEG)], damping=HINGE_DAMPING,
-                       frictionloss=HINGE_FRICTIONLOSS, armature=HINGE_ARMATURE)
-        sash.add_geom(name="ow_sash", type=box, pos=[0, 0.005 + (SASH_WIDTH - 0.005) / 2, zc],
-                      size=[SASH_HALF_T, (SASH_WIDTH - 0.005) / 2, zh], mass=SASH_MASS,
-                      contype=1, conaffinity=1, solref=list(RIGID), friction=[0.5, 0.005, 0.0001],
-                      rgba=[0.7, 0.85, 0.95, 0.55])
+        sash.add_joint(
+            name="ow_hinge",
+            type=mujoco.mjtJoint.mjJNT_HINGE,
+            axis=[0, 0, 1],
+            range=[0.0, math.radians(HINGE_RANGE_DEG)],
+            damping=HINGE_DAMPING,
+            frictionloss=HINGE_FRICTIONLOSS,
+            armature=HINGE_ARMATURE,
+        )
+        sash.add_geom(
+            name="ow_sash",
+            type=box,
+            pos=[0, 0.005 + (SASH_WIDTH - 0.005) / 2, zc],
+            size=[SASH_HALF_T, (SASH_WIDTH - 0.005) / 2, zh],
+            mass=SASH_MASS,
+            contype=1,
+            conaffinity=1,
+            solref=list(RIGID),
+            friction=[0.5, 0.005, 0.0001],
+            rgba=[0.7, 0.85, 0.95, 0.55],
+        )
         # visual rails and stiles around the glass
         rail = [0.92, 0.92, 0.9, 1]
         for pz in (z0 + 0.01, z1 - 0.01):
-            sash.add_geom(type=box, pos=[0, SASH_WIDTH / 2, pz], size=[SASH_HALF_T + 0.001, SASH_WIDTH / 2, 0.01],
-                          contype=0, conaffinity=0, rgba=rail, mass=0)
+            sash.add_geom(
+                type=box,
+                pos=[0, SASH_WIDTH / 2, pz],
+                size=[SASH_HALF_T + 0.001, SASH_WIDTH / 2, 0.01],
+                contype=0,
+                conaffinity=0,
+                rgba=rail,
+                mass=0,
+            )
         for py in (0.015, SASH_WIDTH - 0.01):
-            sash.add_geom(type=box, pos=[0, py, zc], size=[SASH_HALF_T + 0.001, 0.01, zh], contype=0,
-                          conaffinity=0, rgba=rail, mass=0)
-        sash.add_geom(name="ow_knuckle", type=cyl, pos=[0, 0, zc], size=[0.008, zh], contype=0, conaffinity=0,
-                      rgba=[0.3, 0.3, 0.32, 1], mass=0)
-        sash.add_geom(name="ow_edge", type=box,
-                      pos=[SASH_HALF_T + EDGE_PROUD / 2, SASH_WIDTH - EDGE_WIDTH / 2, zc],
-                      size=[EDGE_PROUD / 2, EDGE_WIDTH / 2, zh], mass=0.02, contype=1, conaffinity=1,
-                      solref=list(RIGID), friction=[0.5, 0.005, 0.0001], rgba=[0.85, 0.2, 0.15, 1])
+            sash.add_geom(
+                type=box,
+                pos=[0, py, zc],
+                size=[SASH_HALF_T + 0.001, 0.01, zh],
+                contype=0,
+                conaffinity=0,
+                rgba=rail,
+                mass=0,
+            )
+        sash.add_geom(
+            name="ow_knuckle",
+            type=cyl,
+            pos=[0, 0, zc],
+            size=[0.008, zh],
+            contype=0,
+            conaffinity=0,
+            rgba=[0.3, 0.3, 0.32, 1],
+            mass=0,
+        )
+        sash.add_geom(
+            name="ow_edge",
+            type=box,
+            pos=[SASH_HALF_T + EDGE_PROUD / 2, SASH_WIDTH - EDGE_WIDTH / 2, zc],
+            size=[EDGE_PROUD / 2, EDGE_WIDTH / 2, zh],
+            mass=0.02,
+            contype=1,
+            conaffinity=1,
+            solref=list(RIGID),
+            friction=[0.5, 0.005, 0.0001],
+            rgba=[0.85, 0.2, 0.15, 1],
+        )
         # handle: a horizontal bar along the sash on two standoffs, on top of the top rail
         zb = z1 + HANDLE_HEIGHT
-        sash.add_geom(name="ow_handle", type=cap, fromto=[0, HANDLE_R - HANDLE_HALF_LEN, zb, 0, HANDLE_R + HANDLE_HALF_LEN, zb],
-                      size=[HANDLE_RADIUS, 0, 0], mass=0.05, contype=1, conaffinity=1, solref=list(RIGID),
-                      friction=[1.0, 0.005, 0.0001], rgba=[0.15, 0.15, 0.17, 1])
+        sash.add_geom(
+            name="ow_handle",
+            type=cap,
+            fromto=[0, HANDLE_R - HANDLE_HALF_LEN, zb, 0, HANDLE_R + HANDLE_HALF_LEN, zb],
+            size=[HANDLE_RADIUS, 0, 0],
+            mass=0.05,
+            contype=1,
+            conaffinity=1,
+            solref=list(RIGID),
+            friction=[1.0, 0.005, 0.0001],
+            rgba=[0.15, 0.15, 0.17, 1],
+        )
         for k, sgn in enumerate((-1.0, 1.0)):
-            sash.add_geom(name=f"ow_standoff_{k}", type=box,
-                          pos=[0, HANDLE_R + sgn * (HANDLE_HALF_LEN + STANDOFF_HALF[1]), z1 + STANDOFF_HALF[2]],
-                          size=list(STANDOFF_HALF), mass=0.01, contype=1, conaffinity=1, solref=list(RIGID),
-                          friction=[0.5, 0.005, 0.0001], rgba=[0.25, 0.25, 0.27, 1])
+            sash.add_geom(
+                name=f"ow_standoff_{k}",
+                type=box,
+                pos=[0, HANDLE_R + sgn * (HANDLE_HALF_LEN + STANDOFF_HALF[1]), z1 + STANDOFF_HALF[2]],
+                size=list(STANDOFF_HALF),
+                mass=0.01,
+                contype=1,
+                conaffinity=1,
+                solref=list(RIGID),
+                friction=[0.5, 0.005, 0.0001],
+                rgba=[0.25, 0.25, 0.27, 1],
+            )
         sash.add_site(name="ow_handle_site", pos=[0, HANDLE_R, zb], size=[0.004] * 3)
         spec.add_exclude(bodyname1="ow_frame", bodyname2="ow_sash")
 
@@ -171,7 +261,9 @@ class OpenWindowTask(Task):
         self._qadr = int(m.jnt_qposadr[jid])
         self._dadr = int(m.jnt_dofadr[jid])
         self._frame_bid = m.body("ow_frame").id
-        self._sash_gids = {m.geom(n).id for n in ("ow_sash", "ow_edge", "ow_handle", "ow_standoff_0", "ow_standoff_1")}
+        self._sash_gids = {
+            m.geom(n).id for n in ("ow_sash", "ow_edge", "ow_handle", "ow_standoff_0", "ow_standoff_1")
+        }
         self._tool_gids = sim.tool_geom_ids()
 
     # ------------------------------------------------------------------ episode
@@ -184,7 +276,9 @@ class OpenWindowTask(Task):
         m.body_quat[self._frame_bid] = [math.cos(self.frame_yaw / 2), 0.0, 0.0, math.sin(self.frame_yaw / 2)]
         self._reset_metrics()
         handle = self.handle_point(0.0, self.handle_grasp_z())
-        start = np.array([0.44, handle[1], SASH_Z[1] + 0.13]) + rng.uniform([-0.03, -0.03, -0.02], [0.03, 0.03, 0.02])
+        start = np.array([0.44, handle[1], SASH_Z[1] + 0.13]) + rng.uniform(
+            [-0.03, -0.03, -0.02], [0.03, 0.03, 0.02]
+        )
         q = sim.ik(start, action_rotvec_to_quat(rng.normal(0.0, 0.02, 3)))
         # The sim's reset (called by the session right after this) zeroes qpos: the window starts closed.
         return TaskReset(arm_q=q, gripper_width=0.07)
@@ -217,8 +311,10 @@ class OpenWindowTask(Task):
             return False
         tool, sash = self._tool_gids, self._sash_gids
         g1, g2 = d.contact.geom1[:n], d.contact.geom2[:n]
-        return any((int(a) in tool and int(b) in sash) or (int(b) in tool and int(a) in sash)
-                   for a, b in zip(g1, g2, strict=True))
+        return any(
+            (int(a) in tool and int(b) in sash) or (int(b) in tool and int(a) in sash)
+            for a, b in zip(g1, g2, strict=True)
+        )
 
     # ------------------------------------------------------------------ geometry helpers (base frame)
     def window_angle(self, sim: UR5eSim) -> float:
@@ -226,7 +322,7 @@ class OpenWindowTask(Task):
         return float(sim.data.qpos[self._qadr])
 
     def sash_point(self, theta: float, u: float, v: float, z: float) -> np.ndarray:
-        """(3,) base-frame position of sash-local point (u outer normal, v along the sash) at angle θ (rad)."""
+        """(3,) base-frame position of sash-local point (u: outer normal, v: along the sash; m) at θ (rad)."""
         a = self.frame_yaw + theta
         c, s = math.cos(a), math.sin(a)
         return np.array([self.hinge_xy[0] + c * u - s * v, self.hinge_xy[1] + s * u + c * v, z])

@@ -1,0 +1,210 @@
+"""Policy-level behaviour of the tiny CC-VLA: losses, action queue, two-stage init, variants, sizes."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+import pytest
+import torch
+from policy_data import history_task, raw_batch, tiny_policy
+
+from lerobot_ccvla.configuration_ccvla import CCVLAConfig
+from lerobot_ccvla.modeling_ccvla import NEW_MODULE_PREFIXES, CCVLAPolicy, CCVLAPytorch
+from lerobot_ccvla.moe import MoEResidualLinear
+from lerobot_ccvla.presets import count_parameters
+
+torch.set_num_threads(2)
+H, T = 10, 4
+
+
+@pytest.fixture(scope="module")
+def data():
+    return history_task(8, H, T, 16, seed=0)
+
+
+def _forward(policy, batch, seed=0):
+    torch.manual_seed(seed)
+    return policy.forward(batch)
+
+
+def test_loss_dict_logs_parts_balance_loss_and_expert_load(data):
+    policy, pre, _ = tiny_policy(H, chunk=T, stage=2, moe_balance_loss_weight=0.5, moe_z_loss_weight=0.1)
+    batch = pre(raw_batch(data, range(8)))
+    loss, info = _forward(policy, batch)
+    for key in ("loss_pose", "loss_gripper", "loss_wrench", "loss_fm", "moe_balance_loss", "moe_z_loss"):
+        assert key in info and info[key] >= 0
+    loads = [info[f"expert_load_{e}"] for e in range(4)]
+    assert abs(sum(loads) - 1.0) < 1e-6
+    expected = info["loss_fm"] + 0.5 * info["moe_balance_loss"] + 0.1 * info["moe_z_loss"]
+    assert loss.item() == pytest.approx(expected, rel=1e-5)
+    loss.backward()
+    router = policy.model.action_out_proj.moe.router.weight
+    assert router.grad is not None and router.grad.abs().sum() > 0  # the aux losses train the router
+    assert policy.model.force_fusion_proj.weight.grad.abs().sum() > 0
+    per_sample, _ = policy.forward(batch, reduction="none")
+    assert per_sample.shape == (8,)
+
+
+def test_stage1_has_no_moe_terms(data):
+    policy, pre, _ = tiny_policy(H, chunk=T, stage=1)
+    _, info = _forward(policy, pre(raw_batch(data, range(4))))
+    assert "moe_balance_loss" not in info and info["loss"] == pytest.approx(info["loss_fm"])
+    assert not isinstance(policy.model.action_out_proj, MoEResidualLinear)
+
+
+def test_loss_is_masked_by_action_is_pad_and_weights_wrench(data, monkeypatch):
+    policy, pre, _ = tiny_policy(H, chunk=T, stage=2)
+    raw = raw_batch(data, range(4))
+    raw["action_is_pad"][:, 2:] = True
+    raw["action_is_pad"][0, 1:] = True
+    batch = pre(raw)
+    # the flow-matching model's element-wise loss, with padded steps made huge
+    elementwise = torch.rand(4, T, policy.config.max_action_dim)
+    elementwise[batch["action_is_pad"]] = 1e6
+    monkeypatch.setattr(policy.model, "forward", lambda *args, **kw: elementwise.clone())
+    _, info = policy.forward(batch)
+    valid = elementwise[~batch["action_is_pad"]][:, :13]
+    assert info["loss_fm"] == pytest.approx(valid.mean().item(), rel=1e-5)
+    assert info["loss_pose"] == pytest.approx(valid[:, :6].mean().item(), rel=1e-5)
+    assert info["loss_gripper"] == pytest.approx(valid[:, 6].mean().item(), rel=1e-5)
+    assert info["loss_wrench"] == pytest.approx(valid[:, 7:].mean().item(), rel=1e-5)
+    per_sample, _ = policy.forward(batch, reduction="none")
+    assert per_sample[0].item() == pytest.approx(elementwise[0, 0, :13].mean().item(), rel=1e-5)
+
+    policy.config.wrench_loss_weight = 3.0
+    _, info3 = policy.forward(batch)
+    expected = (6 * info["loss_pose"] + info["loss_gripper"] + 3.0 * 6 * info["loss_wrench"]) / 13
+    assert info3["loss_fm"] == pytest.approx(expected, rel=1e-5)
+
+
+def test_select_action_queue_reset_and_full_chunk(data):
+    policy, pre, post = tiny_policy(H, chunk=T, stage=2, n_action_steps=3)
+    batch = pre(raw_batch(data, [0]))
+    chunk = policy.predict_action_chunk(batch)
+    assert chunk.shape == (1, T, 13) and torch.isfinite(chunk).all()
+    assert post(chunk).shape == (1, T, 13)
+    policy.reset()
+    first = policy.select_action(batch)
+    assert first.shape == (1, 13) and len(policy._action_queue) == 2
+    policy.select_action(batch)
+    policy.select_action(batch)
+    assert len(policy._action_queue) == 0
+    policy.select_action(batch)
+    assert len(policy._action_queue) == 2
+    policy.reset()
+    assert len(policy._action_queue) == 0
+
+
+def test_stage2_init_from_stage1_is_exact(tmp_path, data):
+    stage1, pre, _ = tiny_policy(H, chunk=T, stage=1, seed=1)
+    with torch.no_grad():  # make the stage-I weights non-trivial (as after fine-tuning)
+        for p in stage1.parameters():
+            p.add_(0.01 * torch.randn_like(p))
+    stage1.save_pretrained(tmp_path / "stage1")
+    stage2, _, _ = tiny_policy(H, chunk=T, stage=2, seed=2, init_from=str(tmp_path / "stage1"), freeze_vlm=True)
+
+    s1, s2 = stage1.state_dict(), stage2.state_dict()
+    assert all(torch.equal(s1[k], s2[k]) for k in s1), "stage-I weights must be copied bit-exactly"
+    new = sorted(set(s2) - set(s1))
+    assert new and all(k.startswith(NEW_MODULE_PREFIXES) for k in new)
+    report = stage2.load_report
+    assert report.missing == [] and report.unexpected == [] and sorted(report.fresh_new_modules) == new
+
+    batch = pre(raw_batch(data, range(4)))
+    noise = torch.randn(4, T, stage1.config.max_action_dim)
+    a1 = stage1.predict_action_chunk(batch, noise=noise)
+    a2 = stage2.predict_action_chunk(batch, noise=noise)
+    assert torch.equal(a1, a2), "stage II must start exactly at the stage-I policy"
+    assert _forward(stage1, batch)[0].item() == _forward(stage2, batch)[0].item()
+
+    # freeze_vlm: only the action expert, heads and new modules train
+    trainable = {id(p) for p in stage2.get_optim_params()}
+    assert not any(id(p) in trainable for p in stage2.model.paligemma_with_expert.paligemma.parameters())
+    assert all(id(p) in trainable for p in stage2.model.force_history_encoder.parameters())
+
+    # one optimiser step later the force path is live: the chunk depends on the history
+    opt = torch.optim.SGD(stage2.get_optim_params(), lr=0.5)
+    stage2.train()
+    loss, _ = _forward(stage2, batch)
+    loss.backward()
+    opt.step()
+    other = dict(batch)
+    other["observation.wrench_history"] = batch["observation.wrench_history"].flip(1)
+    b1 = stage2.predict_action_chunk(batch, noise=noise)
+    b2 = stage2.predict_action_chunk(other, noise=noise)
+    assert not torch.equal(b1, a1) and not torch.allclose(b1, b2)
+
+
+def test_variants_use_force_where_they_should(data):
+    pre_batch = None
+    outputs = {}
+    for variant in ("pi0", "pi0_force_state", "forcevla", "ccvla_no_history", "ccvla_single_stage"):
+        stage = 2 if variant == "ccvla_no_history" else 1
+        policy, pre, _ = tiny_policy(H, chunk=T, variant=variant, stage=stage)
+        m = policy.model
+        assert (m.force_history_encoder is not None) == (variant == "ccvla_single_stage")
+        assert (m.force_rt_mapper is not None) == (variant not in ("pi0", "pi0_force_state"))
+        if pre_batch is None:
+            pre_batch = pre(raw_batch(data, range(2)))
+        batch = dict(pre_batch)
+        noise = torch.randn(2, T, policy.config.max_action_dim)
+        base = policy.predict_action_chunk(batch, noise=noise)
+        wrench = dict(batch)
+        wrench["observation.state"] = batch["observation.state"].clone()
+        wrench["observation.state"][:, 7:13] += 2.0
+        outputs[variant] = torch.equal(base, policy.predict_action_chunk(wrench, noise=noise))
+    assert outputs["pi0"], "the no-force pi0 ablation must ignore the wrench"
+    assert not outputs["pi0_force_state"], "pi0 + force-in-state must see the wrench"
+
+
+def test_paper_size_parameter_count_on_meta():
+    from lerobot.policies.pi0.configuration_pi0 import PI0Config
+    from lerobot.policies.pi0.modeling_pi0 import PI0Pytorch
+
+    with torch.device("meta"):
+        stock = count_parameters(PI0Pytorch(PI0Config(device="cpu")))
+        pi0 = CCVLAPytorch(CCVLAConfig(device="cpu", variant="pi0"))
+        ccvla = CCVLAPytorch(CCVLAConfig(device="cpu", variant="ccvla", stage=2))
+    assert count_parameters(pi0) == stock  # same size as lerobot's pi0 (pi0_base's 4.03 B)
+    assert 4.0e9 < stock < 4.1e9
+    new = sum(p.numel() for n, p in ccvla.named_parameters() if f"model.{n}".startswith(NEW_MODULE_PREFIXES))
+    assert new > 0 and count_parameters(ccvla) == stock + new
+    assert new / stock < 0.03
+    assert ccvla.force_fusion_proj.weight.device.type == "meta"
+
+
+def test_small_preset_runs_forward_on_meta():
+    """lerobot's gemma_300m VLM crashes (2048 vs 1024 projector); the small preset does not."""
+    cfg = CCVLAConfig(device="cpu", model_size="small", variant="ccvla", stage=2, chunk_size=4, n_action_steps=4)
+    with torch.device("meta"):
+        model = CCVLAPytorch(cfg)
+        img = torch.zeros(1, 3, 224, 224)
+        mask = torch.ones(1, dtype=torch.bool)
+        tokens = torch.zeros(1, 8, dtype=torch.long)
+        state = torch.zeros(1, 32)
+        actions = torch.zeros(1, 4, 32)
+        with model.force_context(torch.zeros(1, 13), torch.zeros(1, 10, 6)):
+            out = model.forward([img], [mask], tokens, torch.ones(1, 8, dtype=torch.bool), state, actions,
+                                torch.zeros(1, 4, 32), torch.full((1,), 0.5))
+    assert out.shape == (1, 4, 32)
+    assert 1.7e9 < count_parameters(model) < 2.0e9
+
+
+def test_weight_loading_never_silently_random(tmp_path, data):
+    with pytest.raises(FileNotFoundError):
+        tiny_policy(H, chunk=T, init_from=str(tmp_path))
+    stage1, _, _ = tiny_policy(H, chunk=T, stage=1)
+    stage1.save_pretrained(tmp_path / "s1")
+    cfg2 = CCVLAConfig(**{**{k: getattr(stage1.config, k) for k in ("model_size", "chunk_size", "n_action_steps",
+                                                                      "image_resolution", "tokenizer_max_length")},
+                          "device": "cpu", "stage": 2})
+    cfg2.input_features, cfg2.output_features = stage1.config.input_features, stage1.config.output_features
+    cfg2.state_feature_names = stage1.config.state_feature_names
+    with pytest.raises(RuntimeError, match="init_from"):
+        CCVLAPolicy.from_pretrained(tmp_path / "s1", config=cfg2)
+    loose = CCVLAPolicy.from_pretrained(tmp_path / "s1", config=cfg2, strict=False)
+    assert loose.load_report.fresh_new_modules and loose.load_report.loaded > 0
+    exact = CCVLAPolicy.from_pretrained(tmp_path / "s1")
+    assert all(torch.equal(v, exact.state_dict()[k]) for k, v in stage1.state_dict().items())
