@@ -50,7 +50,7 @@ class SimConfig:
     ft_noise_std: float = 0.0  # N, Gaussian noise std on each force axis of the raw F/T reading
     ft_torque_noise_std: float | None = None  # N·m, noise std per torque axis (None = ft_noise_std × 0.01 m)
     ft_lpf_hz: float = 200.0  # Hz, first-order low-pass cut-off of the F/T reading (0 = off)
-    kp_shoulder_elbow: float = 20000.0  # N·m/rad, servo stiffness of joints 1–3 (TCP stiffness ≈ 1e5 N/m)
+    kp_shoulder_elbow: float = 20000.0  # N·m/rad, servo stiffness of joints 1–3 (home TCP: ≈4e4 N/m)
     kp_wrist: float = 5000.0  # N·m/rad, servo stiffness of joints 4–6
     servo_dampratio: float = 1.0  # servo damping as a ratio of critical (kv resolved at compile time)
     velocity_ff: bool = True  # add (kv + joint damping)·q̇_cmd so the servo tracks without viscous lag

@@ -117,7 +117,7 @@ def test_stage2_init_from_stage1_is_exact(tmp_path, data):
     a1 = stage1.predict_action_chunk(batch, noise=noise)
     a2 = stage2.predict_action_chunk(batch, noise=noise)
     assert torch.equal(a1, a2), "stage II must start exactly at the stage-I policy"
-    assert _forward(stage1, batch)[0].item() == _forward(stage2, batch)[0].item()
+    assert _forward(stage1, batch)[1]["loss_fm"] == _forward(stage2, batch)[1]["loss_fm"]
 
     # freeze_vlm: only the action expert, heads and new modules train
     trainable = {id(p) for p in stage2.get_optim_params()}

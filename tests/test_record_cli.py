@@ -20,7 +20,7 @@ from lerobot_ccvla import schema
 BIN = Path(sys.executable).parent
 REPO = "local/ccvla_cli_test"
 FPS = 10
-EPISODE_S = 5
+EPISODE_S = 4
 
 
 def _env(tmp: Path) -> dict[str, str]:

@@ -2,10 +2,11 @@
 
 Render criterion for "the latch is invisible" (also in the task's module docstring): the same scene after the
 gripper withdrew is rendered with the cap latched and with the cap at its unlatched rest. Per camera (96²):
-the cap's top rim moves ≤ 1 px (pinhole projection with the camera's pose and fovy), the mean absolute
-difference is < 0.25 grey levels and at most 8 of the 9216 pixels change by more than 24 levels (sub-pixel
-silhouette-edge flips of the aliased render), while moving the button 1 cm sideways (a third of the reset
-randomisation) changes at least 3× as many pixels.
+the cap's top rim moves ≤ 0.5 px (pinhole projection with the camera's pose and fovy; measured ≈0.2–0.3 px,
+while the 7 mm hard-stop depth would move it 0.6–0.9 px), the mean absolute difference is < 0.25 grey levels
+and at most 8 of the 9216 pixels change by more than 24 levels (sub-pixel silhouette-edge flips of the
+aliased render; measured 0–6), while moving the button 1 cm sideways (a third of the reset randomisation)
+changes at least 3× as many pixels.
 """
 
 from __future__ import annotations
@@ -116,10 +117,10 @@ def test_latch_survives_withdrawal_and_reset_restores(sessions):
     assert m.jnt_range[jid, 0] == 0.0 and m.jnt_range[jid, 1] == pytest.approx(TRAVEL)
     assert m.jnt_stiffness[jid] == pytest.approx(SPRING_K)
     assert m.qpos_spring[adr] == pytest.approx(-PRELOAD_N / SPRING_K)
-    assert abs(task.cap_depth(s.sim)) < 2e-4
+    assert abs(task.cap_depth(s.sim)) < 3e-4  # at the rest stop (0.2 mm into its soft limit)
     assert s.metrics()["press_depth_max"] == 0.0 and s.metrics()["latched"] == 0.0
     _go(s, s.hold_action()[:3], 0.0, n=3)  # with the spring restored, the cap stays up
-    assert abs(task.cap_depth(s.sim)) < 2e-4
+    assert abs(task.cap_depth(s.sim)) < 3e-4
 
 
 def _project(model, data, cam: str, pts: np.ndarray, size: int) -> np.ndarray:
@@ -157,7 +158,7 @@ def test_latch_is_invisible_to_the_cameras(sessions):
     for cam in ("front", "wrist"):
         move = np.linalg.norm(_project(model, data, cam, rim_latched, size) - _project(model, data, cam, rim_rest, size),
                               axis=1)
-        assert move.max() <= 1.0, (cam, move.max())
+        assert move.max() <= 0.5, (cam, move.max())
         diff = np.abs(latched[cam].astype(int) - unlatched[cam].astype(int)).max(axis=2)
         nuisance = np.abs(shifted[cam].astype(int) - unlatched[cam].astype(int)).max(axis=2)
         n_latch, n_shift = int((diff > 24).sum()), int((nuisance > 24).sum())

@@ -17,8 +17,10 @@
   * Table top at z = 0 by default (SimConfig.table_top_z): the home TCP is 0.298 m above it. The robot base
     stands on a pedestal beside the table's near edge (x = 0.12).
 
-  Compliance that is deliberate: joint servos kp 20000 / 5000 N m/rad (TCP stiffness ~1e5 N/m), finger pads
-  solref 0.05 (soft, avoids sliding chatter), table solref 0.005 (rigid).
+  Compliance that is deliberate: joint servos kp 20000 / 5000 N m/rad, dampratio 1 (measured TCP stiffness at
+  home: 3.8e4 N/m along z, 4.4e4 N/m along x; 1.05 mm under 40 N); finger pads solref 0.05 (soft, avoids
+  sliding chatter; ~4.6 mm squeeze under the 40 N grip), table solref 0.005 (rigid). The servos alone sag
+  0.25 mm under the 0.9 kg tool at home (gravcomp is on the links, not on the F/T subtree).
   Collision groups: arm links contype 2 / conaffinity 1 (they never collide with each other but do collide
   with the world, the gripper and task objects, which use contype 1 / conaffinity 1).
 -->

@@ -19,19 +19,22 @@ Mechanism (a slide joint ``pb_cap`` along −z, q = press depth ≥ 0):
 * the cap has ``gravcomp`` so that only the spring acts along its axis; damping 2 N·s/m, armature 0.02 kg.
 
 Deliberate compliance / clearances (documented on purpose): the cap's joint limits use
-``solreflimit = 0.004 1`` (stiff stops; ≈0.1 mm overshoot at 30 N); the cap and housing contacts use
+``solreflimit = 0.004 1`` with the default solimp: rubber-like end stops that the 8 N preload compresses by
+0.2 mm at rest and a 30 N press by ≈0.5 mm past the 7 mm hard stop (stiffer stops, solimp 0.99/0.999 or 10×
+armature, gave 60–130 N impact peaks on the tool at the hard stop); the cap and housing contacts use
 solref 0.005 1 (rigid), the gripper's finger pads keep their own soft solref 0.05 1 (priority 1) so the
 press is chatter-free; the cap is ``<exclude>``-d from the housing and from the world body (a jointed child of
 a world-fixed body still collides with it); the cap's head hangs 8 mm above the housing top, more than the
 7 mm travel, so it never sinks into the housing visually.
 
-Cameras: the latched cap rests 2.5 mm lower than the unlatched one. At 96 × 96 this is ≤ ~0.5 px in both
-cameras once the gripper has withdrawn (front camera ≈0.2 px/mm at ~0.75 m; wrist camera: sub-pixel at the
-withdraw height), so the engagement state is not readable from the images; the force profile is the cue.
-The render test (tests/test_task_push_button.py) checks it with real renders of the same scene with the cap
-latched vs unlatched: per camera, mean |Δ| < 0.2 grey levels and at most 4 pixels (of 9216) whose
-largest channel difference exceeds 24 levels (silhouette-edge flips), while a 2 cm cap displacement (positive
-control) changes hundreds of pixels.
+Cameras: the latched cap rests 2.5 mm lower than the unlatched one. At 96 × 96 the rim of its top face then
+moves ≈0.2–0.3 px in both cameras once the gripper has withdrawn (front camera ≈0.75 m away; wrist camera at
+the expert's 5–7 cm withdraw height), so the engagement state is not readable from the images; the force
+profile is the cue. The render test (tests/test_task_push_button.py) checks it with real renders of the same
+scene with the cap latched vs unlatched: per camera, projected rim motion ≤ 0.5 px (the 7 mm hard-stop depth
+would give 0.6–0.9 px), mean |Δ| < 0.25 grey levels and at most 8 pixels (of 9216) whose largest channel
+difference exceeds 24 levels (sub-pixel silhouette-edge flips of the aliased render; measured 0–6), while a
+1 cm sideways shift of the button (positive control) changes at least 3× as many pixels.
 
 Success rule (:meth:`PushButtonTask.is_success`): latched AND the TCP is at least ``WITHDRAW_CLEARANCE``
 (3 cm) above the cap's *rest* top face (the closed finger pads, which reach 15 mm past the TCP, are then
