@@ -169,7 +169,9 @@ class CCVLAConfig(PI0Config):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.use_relative_actions:
-            raise ValueError("ccvla predicts absolute TCP poses and wrenches; use_relative_actions must be False")
+            raise ValueError(
+                "ccvla predicts absolute TCP poses and wrenches; use_relative_actions must be False"
+            )
         state_mode = self.normalization_mapping.get("STATE")
         if state_mode not in (NormalizationMode.IDENTITY, "IDENTITY"):
             raise ValueError(
@@ -207,7 +209,7 @@ class CCVLAConfig(PI0Config):
 
     # ---- dataset metadata -------------------------------------------------------------------------
     def check_state_names(self, names: list[str]) -> None:
-        """Raise ``ValueError`` unless ``names`` hold the 13 proprio names and ``history_len`` history entries."""
+        """Raise ``ValueError`` unless ``names`` hold the 13 proprio and the ``history_len`` history names."""
         found_h = schema.history_len_from_names(names)
         if found_h != self.history_len:
             raise ValueError(
@@ -230,7 +232,8 @@ class CCVLAConfig(PI0Config):
         if not names:
             raise ValueError(
                 "the dataset's observation.state has no 'names'; ccvla splits the state by names "
-                "(lerobot_ccvla.schema.state_names(h)) and never by position. Record it with the schema's names."
+                "(lerobot_ccvla.schema.state_names(h)) and never by position. Record it with the schema's "
+                "names."
             )
         names = [str(n) for n in names]
         self.check_state_names(names)

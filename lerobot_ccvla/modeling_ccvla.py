@@ -43,15 +43,14 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors.torch import load_file
-from torch import Tensor, nn
-
 from lerobot.configs import PreTrainedConfig
 from lerobot.policies.common.vla_utils import pad_vector
 from lerobot.policies.pi0.modeling_pi0 import PI0Policy, PI0Pytorch
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.policies.rtc.modeling_rtc import RTCProcessor
 from lerobot.utils.constants import ACTION, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS, OBS_STATE
+from safetensors.torch import load_file
+from torch import Tensor, nn
 
 from lerobot_ccvla import schema
 from lerobot_ccvla.configuration_ccvla import OBS_WRENCH_HISTORY, CCVLAConfig
@@ -70,7 +69,15 @@ NEW_MODULE_PREFIXES = (
     "model.router_force_norm.",
     "model.action_out_proj.moe.",
 )
-_HUB_KWARGS = ("force_download", "resume_download", "proxies", "token", "cache_dir", "local_files_only", "revision")
+_HUB_KWARGS = (
+    "force_download",
+    "resume_download",
+    "proxies",
+    "token",
+    "cache_dir",
+    "local_files_only",
+    "revision",
+)
 _LOADING_CHECKPOINT: ContextVar[bool] = ContextVar("ccvla_loading_checkpoint", default=False)
 
 
@@ -156,7 +163,9 @@ class CCVLAPytorch(PI0Pytorch):
         feats = []
         if self.force_history_encoder is not None:
             if history is None:
-                raise ValueError(f"this ccvla variant needs '{OBS_WRENCH_HISTORY}' (run the ccvla preprocessor)")
+                raise ValueError(
+                    f"this ccvla variant needs '{OBS_WRENCH_HISTORY}' (run the ccvla preprocessor)"
+                )
             feats.append(self.force_history_encoder(history.float()))
         feats.append(self.force_rt_mapper(proprio[:, schema.WRENCH_SLICE].float()))
         self._force_feature = torch.cat(feats, dim=-1)
@@ -181,7 +190,9 @@ class CCVLAPytorch(PI0Pytorch):
         if not self.force_enabled:
             return embs, pad_masks, att_masks, adarms_cond
         if self._force_feature is None or self._vl_pooled is None:
-            raise RuntimeError("ccvla force modules need CCVLAPytorch.force_context (call through CCVLAPolicy)")
+            raise RuntimeError(
+                "ccvla force modules need CCVLAPytorch.force_context (call through CCVLAPolicy)"
+            )
         force = self._force_feature
         delta = self.force_fusion_proj(force).to(embs.dtype)  # (B, W_expert); exactly 0 at init
         embs = torch.cat([embs[:, :1] + delta[:, None], embs[:, 1:]], dim=1)
@@ -207,7 +218,9 @@ class LoadReport:
 
         lines = [f"weights from {self.source}: {self.loaded} tensors loaded"]
         if self.fresh_new_modules:
-            lines.append(f"  {len(self.fresh_new_modules)} new-module tensors fresh (force encoders, fusion, MoE)")
+            lines.append(
+                f"  {len(self.fresh_new_modules)} new-module tensors fresh (force encoders, fusion, MoE)"
+            )
         for label, keys in (("missing", self.missing), ("unexpected", self.unexpected)):
             if keys:
                 lines.append(f"  {len(keys)} {label}: {show(keys)}")
@@ -234,7 +247,9 @@ class CCVLAPolicy(PI0Policy):
         if config.init_from and not _LOADING_CHECKPOINT.get():
             self.load_report = self.load_weights(config.init_from, allow_partial=True)
         if config.stage == 2 and not config.init_from and not _LOADING_CHECKPOINT.get():
-            logger.warning("ccvla stage 2 without --policy.init_from: the backbone starts from random weights")
+            logger.warning(
+                "ccvla stage 2 without --policy.init_from: the backbone starts from random weights"
+            )
         self.model.to(config.device)
         self.reset()
 
@@ -262,7 +277,8 @@ class CCVLAPolicy(PI0Policy):
 
         Args:
             source: a ``pretrained_model`` directory or a Hub id (pi0 or ccvla weights).
-            allow_partial: if False (loading a ccvla checkpoint), any missing/unexpected/mismatched key raises.
+            allow_partial: if False (loading a ccvla checkpoint), any missing, unexpected or
+                mismatched key raises.
         """
         raw = load_file(str(self._resolve_weights(source, **hub_kwargs)))
         logging.disable(logging.WARNING)  # pi0's key fixer warns about every patch-embedding key
@@ -323,7 +339,9 @@ class CCVLAPolicy(PI0Policy):
         finally:
             _LOADING_CHECKPOINT.reset(token)
         cached_kwargs = {k: v for k, v in hub_kwargs.items() if k != "resume_download"}
-        policy.load_report = policy.load_weights(pretrained_name_or_path, allow_partial=not strict, **cached_kwargs)
+        policy.load_report = policy.load_weights(
+            pretrained_name_or_path, allow_partial=not strict, **cached_kwargs
+        )
         policy.to(config.device)
         policy.eval()
         return policy
@@ -354,11 +372,15 @@ class CCVLAPolicy(PI0Policy):
     def _action_parts(self, action_dim: int) -> dict[str, list[int]]:
         names = self.config.action_feature_names or (list(schema.ACTION_NAMES) if action_dim == 13 else None)
         if names is None or len(names) != action_dim:
-            raise ValueError(f"ccvla needs the 13 named actions of lerobot_ccvla.schema.ACTION_NAMES, got {names}")
+            raise ValueError(
+                f"ccvla needs the 13 named actions of lerobot_ccvla.schema.ACTION_NAMES, got {names}"
+            )
         pos = {n: i for i, n in enumerate(names)}
         missing = [n for n in schema.ACTION_NAMES if n not in pos]
         if missing:
-            raise ValueError(f"the action feature lacks {missing}; expected lerobot_ccvla.schema.ACTION_NAMES")
+            raise ValueError(
+                f"the action feature lacks {missing}; expected lerobot_ccvla.schema.ACTION_NAMES"
+            )
         return {
             "pose": [pos[n] for n in schema.POSE_NAMES],
             "gripper": [pos[schema.GRIPPER_NAME]],
@@ -378,7 +400,7 @@ class CCVLAPolicy(PI0Policy):
 
     # ---- training -------------------------------------------------------------------------------
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
-        """Flow-matching loss masked by ``action_is_pad`` + MoE aux losses; logs per-part losses and expert load.
+        """Flow-matching loss masked by ``action_is_pad`` + MoE aux losses; logs part losses, expert load.
 
         Returns the scalar loss (``reduction="mean"``) or per-sample losses ``(B,)`` (``"none"``).
         """
@@ -391,7 +413,9 @@ class CCVLAPolicy(PI0Policy):
         if isinstance(self.model.action_out_proj, MoEResidualLinear):
             self.model.action_out_proj.aux = {}  # never report a previous call's routing
         with self.model.force_context(*self._force_inputs(batch)):
-            losses = self.model.forward(images, img_masks, lang_tokens, lang_masks, state, actions, noise, time)
+            losses = self.model.forward(
+                images, img_masks, lang_tokens, lang_masks, state, actions, noise, time
+            )
             aux = dict(getattr(self.model.action_out_proj, "aux", {}) or {})
 
         action_dim = self.config.output_features[ACTION].shape[0]

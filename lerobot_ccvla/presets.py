@@ -17,11 +17,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from torch import nn
-from transformers.models.auto import CONFIG_MAPPING
-
 from lerobot.policies.pi0.modeling_pi0 import GemmaConfig, PaliGemmaWithExpertModel, get_gemma_config
 from lerobot.policies.pi_gemma import PaliGemmaForConditionalGenerationWithPiGemma, PiGemmaForCausalLM
+from torch import nn
+from transformers.models.auto import CONFIG_MAPPING
 
 MODEL_SIZES = ("paper", "small", "tiny")
 PALIGEMMA_VOCAB = 257152
@@ -59,7 +58,9 @@ class BackboneSpec:
         return self.vlm.width
 
 
-SIGLIP_SO400M = VisionSpec(hidden_size=1152, num_layers=27, num_heads=16, intermediate_size=4304, patch_size=14)
+SIGLIP_SO400M = VisionSpec(
+    hidden_size=1152, num_layers=27, num_heads=16, intermediate_size=4304, patch_size=14
+)
 
 
 def _tiny_gemma(width: int) -> GemmaConfig:

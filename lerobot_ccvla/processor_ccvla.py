@@ -25,8 +25,6 @@ from typing import Any
 
 import numpy as np
 import torch
-from transformers import ByT5Tokenizer
-
 from lerobot.configs import FeatureType, PipelineFeatureType, PolicyFeature
 from lerobot.policies.pi0.processor_pi0 import Pi0NewLineProcessor
 from lerobot.processor import (
@@ -40,6 +38,7 @@ from lerobot.processor import (
     make_policy_processor_pipelines,
 )
 from lerobot.utils.constants import OBS_STATE
+from transformers import ByT5Tokenizer
 
 from lerobot_ccvla import schema
 from lerobot_ccvla.configuration_ccvla import OBS_WRENCH_HISTORY, CCVLAConfig
@@ -73,7 +72,7 @@ def _axis_floor(axis: str, force_floor: float, torque_floor: float) -> float:
 @ProcessorStepRegistry.register(name="ccvla_split_state")
 @dataclass
 class CCVLASplitStateProcessorStep(ObservationProcessorStep):
-    """Split ``observation.state`` by names into proprio ``(B, 13)`` and history ``(B, h, 6)``; normalise both.
+    """Split ``observation.state`` by names into proprio ``(B, 13)`` and history ``(B, h, 6)``; normalise.
 
     Args:
         state_names: names of the incoming ``observation.state`` (from the dataset features).
@@ -96,9 +95,9 @@ class CCVLASplitStateProcessorStep(ObservationProcessorStep):
     def __post_init__(self) -> None:
         if not self.state_names:
             raise ValueError(
-                "ccvla_split_state needs the names of observation.state (lerobot_ccvla.schema.state_names(h)); "
-                "the policy config has no state_feature_names. Train on a dataset whose observation.state "
-                "feature has names, or set --policy.state_feature_names."
+                "ccvla_split_state needs the names of observation.state "
+                "(lerobot_ccvla.schema.state_names(h)); the policy config has no state_feature_names. "
+                "Train on a dataset whose observation.state feature has names."
             )
         self.state_names = [str(n) for n in self.state_names]
         proprio_idx, hist_idx = schema.state_indices(self.state_names, self.history_len)
@@ -121,7 +120,9 @@ class CCVLASplitStateProcessorStep(ObservationProcessorStep):
         floors = []
         for name in schema.PROPRIO_NAMES:
             if name.startswith("wrench."):
-                floors.append(_axis_floor(name.split(".")[1], self.force_scale_floor, self.torque_scale_floor))
+                floors.append(
+                    _axis_floor(name.split(".")[1], self.force_scale_floor, self.torque_scale_floor)
+                )
             else:
                 floors.append(self.pose_scale_floor)
         p_mean, p_scale = mean[p_idx], np.maximum(std[p_idx], np.asarray(floors))
@@ -129,7 +130,9 @@ class CCVLASplitStateProcessorStep(ObservationProcessorStep):
         h_std_k = std[h_idx].reshape(self.history_len, 6)
         h_mean = h_mean_k.mean(axis=0)  # pooled over the h entries: same signal at different lags
         h_var = (h_std_k**2 + (h_mean_k - h_mean) ** 2).mean(axis=0)
-        h_floor = np.asarray([_axis_floor(a, self.force_scale_floor, self.torque_scale_floor) for a in schema.AXES])
+        h_floor = np.asarray(
+            [_axis_floor(a, self.force_scale_floor, self.torque_scale_floor) for a in schema.AXES]
+        )
         h_scale = np.maximum(np.sqrt(h_var), h_floor)
         return {
             "proprio_mean": torch.tensor(p_mean, dtype=torch.float32),
@@ -156,7 +159,7 @@ class CCVLASplitStateProcessorStep(ObservationProcessorStep):
         return self._cache[key]
 
     def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
-        """``observation.state`` ``(B, D)`` → ``observation.state`` ``(B, 13)`` + ``observation.wrench_history`` ``(B, h, 6)``."""
+        """``observation.state`` ``(B, D)`` → proprio ``(B, 13)`` and ``wrench_history`` ``(B, h, 6)``."""
         state = observation.get(OBS_STATE)
         if state is None:
             raise ValueError("ccvla_split_state: the observation has no 'observation.state'")
@@ -166,10 +169,12 @@ class CCVLASplitStateProcessorStep(ObservationProcessorStep):
         if state.shape[-1] != len(self.state_names):
             raise ValueError(
                 f"ccvla_split_state: observation.state has {state.shape[-1]} entries, expected "
-                f"{len(self.state_names)} (pose, gripper, wrench and a {self.history_len}-step wrench history)"
+                f"{len(self.state_names)} (pose, gripper, wrench and a {self.history_len}-step history)"
             )
         p_idx, h_idx, p_mean, p_scale, h_mean, h_scale = self._tensors(state.device, state.dtype)
-        proprio = ((state.index_select(-1, p_idx) - p_mean) / p_scale).clamp(-self.clip_sigma, self.clip_sigma)
+        proprio = ((state.index_select(-1, p_idx) - p_mean) / p_scale).clamp(
+            -self.clip_sigma, self.clip_sigma
+        )
         hist = state.index_select(-1, h_idx).reshape(*state.shape[:-1], self.history_len, 6)
         hist = ((hist - h_mean) / h_scale).clamp(-self.clip_sigma, self.clip_sigma)
         observation = dict(observation)

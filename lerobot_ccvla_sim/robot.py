@@ -1,44 +1,46 @@
-"""``--robot.type=ccvla_ur5e_sim``: the simulated UR5e + F/T + VG-ACC as a lerobot ``Robot`` (for lerobot-record).
+"""``--robot.type=ccvla_ur5e_sim``: the simulated UR5e + F/T + VG-ACC as a lerobot ``Robot``.
 
 The robot wraps the same :class:`~lerobot_ccvla_sim.session.SimSession` as the gym env: MuJoCo at 500 Hz, the
 servoJ-style IK, the F/T pipeline and VG-ACC. Features follow :mod:`lerobot_ccvla.schema`:
 
-* ``observation_features``: one ``float`` per name of ``schema.state_names(h)`` (TCP pose in the base frame with
-  the orientation as a rotation vector relative to tool-down, gripper width, filtered wrench, the block-mean
-  wrench history, oldest first), then ``"front"``/``"wrist"`` → ``(H, W, 3)``. lerobot packs the floats into
-  ``observation.state`` (names kept in this order) and the images into ``observation.images.{front,wrist}``.
+* ``observation_features``: one ``float`` per name of ``schema.state_names(h)`` (TCP pose in the base frame
+  with the orientation as a rotation vector relative to tool-down, gripper width, filtered wrench, the
+  block-mean wrench history, oldest first), then ``"front"``/``"wrist"`` → ``(H, W, 3)``. lerobot packs
+  the floats into ``observation.state`` (names kept in this order), the images into
+  ``observation.images.{front,wrist}``.
 * ``action_features``: one ``float`` per ``schema.ACTION_NAMES`` (target TCP pose, gripper width, desired
   contact wrench F_d, N / N·m, environment on tool: pressing down with 40 N is ``wrench.fz = +40``).
 
-Time: every record-loop tick advances exactly ``1/fps`` s of sim time, whatever the wall clock does (a slow loop
-records fewer frames, never a distorted time base). A plain :meth:`CCVLAUR5eSim.send_action` (lerobot-replay, a
-policy) executes the action through VG-ACC for ``1/fps``. Under the shared teleoperator
+Time: every record-loop tick advances exactly ``1/fps`` s of sim time, whatever the wall clock does (a slow
+loop records fewer frames, never a distorted time base). A plain :meth:`CCVLAUR5eSim.send_action`
+(lerobot-replay, a policy) executes the action through VG-ACC for ``1/fps``. Under the shared teleoperator
 (``--teleop.type=ccvla_shared_teleop``) the tick is executed inside the teleop's ``get_action`` through the
-compensated admittance (:meth:`CCVLAUR5eSim.execute_shared`), because lerobot records the *teleop's* action and
-the paper's label (the robot's actual pose and the contact wrench it produced) only exists after the motion;
-the ``send_action`` of that same tick then commits without advancing again.
+compensated admittance (:meth:`CCVLAUR5eSim.execute_shared`), because lerobot records the *teleop's* action
+and the paper's label (the robot's actual pose and the contact wrench it produced) only exists after the
+motion; the ``send_action`` of that same tick then commits without advancing again.
 
 Episodes. lerobot-record gives a robot no episode signal, so the robot detects the phases itself
 (``episode_signal``):
 
-* ``"auto"`` (default): when the call comes from lerobot-record's ``record_loop``, its arguments tell the phase
-  exactly — a loop with a dataset is an episode, one without is the reset phase — plus the dataset's episode
-  index (so ``--resume`` and re-recorded episodes get the right scene). Outside lerobot-record (lerobot-replay,
-  lerobot-teleoperate, Python) the scene is never reset automatically.
+* ``"auto"`` (default): when the call comes from lerobot-record's ``record_loop``, its arguments tell the
+  phase exactly — a loop with a dataset is an episode, one without is the reset phase — plus the dataset's
+  episode index (so ``--resume`` and re-recorded episodes get the right scene). Outside lerobot-record
+  (lerobot-replay, lerobot-teleoperate, Python) the scene is never reset automatically.
 * ``"clock"``: mirror lerobot-record's wall clock with ``episode_time_s``/``reset_time_s`` (set them to the
   dataset's values). Limit: keyboard events (→ exit early, ← re-record) desynchronise it.
 * ``"none"``: one scene from connect on (reset it from Python with :meth:`CCVLAUR5eSim.reset_scene`).
 
 At the start of a reset phase the robot loads a fresh randomised scene (seeded by ``(seed, episode_index)``)
-and *holds* the task's start pose for the rest of the phase, whatever the teleop sends, so every episode starts
-at a settled start state; "auto" re-resets at the episode start only if the index differs (re-record, resume).
-Limits of "auto": it inspects lerobot 0.6.1's ``record_loop`` frame (``dataset``, ``fps``, ``display_data``,
-``start_episode_t``); if a future lerobot renames those, it finds no loop and behaves like outside lerobot-record
-(one scene) — use ``"clock"`` then. Replaying episode k needs ``--robot.episode_index=k`` (same scene seed).
+and *holds* the task's start pose for the rest of the phase, whatever the teleop sends, so every episode
+starts at a settled start state; "auto" re-resets at the episode start only if the index differs (re-record,
+resume). Limits of "auto": it inspects lerobot 0.6.1's ``record_loop`` frame (``dataset``, ``fps``,
+``display_data``, ``start_episode_t``); if a future lerobot renames those, it finds no loop and behaves like outside
+lerobot-record (one scene) — use ``"clock"`` then. Replaying episode k needs ``--robot.episode_index=k``
+(same scene seed).
 
-Protective stop (75 N filtered): logged once per episode with the controller's reason; the robot holds its pose,
-observations stay valid, the stop clears at the next scene reset. ``--display_data=true`` also logs, besides
-lerobot's own state/action scalars and images, ``ccvla/force/{measured,desired,operator}_f{x,y,z}``,
+Protective stop (75 N filtered): logged once per episode with the controller's reason; the robot holds its
+pose, observations stay valid, the stop clears at the next scene reset. ``--display_data=true`` also logs,
+besides lerobot's own state/action scalars and images, ``ccvla/force/{measured,desired,operator}_f{x,y,z}``,
 ``ccvla/stiffness/k{x,y,z}`` and ``ccvla/protective_stop`` to Rerun (headless: ``rerun --serve-grpc`` and
 ``--display_ip=127.0.0.1 --display_port=9876``).
 """
@@ -79,11 +81,13 @@ class CCVLAUR5eSimConfig(RobotConfig):
     """Simulated UR5e (MuJoCo, 500 Hz, VG-ACC inside) for one CC-VLA task condition."""
 
     task: str = "wb_base"  # task condition: wb_base, wb_ood, pb_base, pb_ood, pi_base, pi_pro, ow_base
-    fps: int = schema.DEFAULT_FPS  # action rate (Hz); must equal --dataset.fps; one tick = 1/fps s of sim time
+    fps: int = schema.DEFAULT_FPS  # action rate (Hz) = --dataset.fps; one tick = 1/fps s of sim time
     image_size: int = 96  # square camera images (pixels) of observation.images.{front,wrist}
     history_len: int = schema.DEFAULT_HISTORY_LEN  # h: wrench-history entries in observation.state
     history_period_s: float = schema.DEFAULT_HISTORY_PERIOD_S  # one history block mean (s)
-    controller_mode: str = "variable"  # VG-ACC mode for plain actions: variable, fixed_low, fixed_high, position
+    controller_mode: str = (
+        "variable"  # VG-ACC mode of plain actions: variable, fixed_low, fixed_high, position
+    )
     ft_noise_std: float = 0.0  # Gaussian F/T force noise std (N)
     seed: int = 0  # base seed; episode k's scene is drawn from default_rng([seed, k])
     episode_index: int = 0  # scene index at connect (set it to the replayed episode for lerobot-replay)
@@ -92,7 +96,7 @@ class CCVLAUR5eSimConfig(RobotConfig):
     reset_time_s: float = 60.0  # "clock" signal only: = --dataset.reset_time_s (wall s)
     hold_during_reset: bool = True  # hold the fresh scene's start pose during the reset phase
     channel: str = "default"  # in-process channel name shared with the ccvla_shared_teleop teleoperator
-    display_extras: bool | None = None  # log force/stiffness to Rerun (None: when lerobot's --display_data is on)
+    display_extras: bool | None = None  # force/stiffness to Rerun (None: with --display_data)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -105,22 +109,27 @@ class CCVLAUR5eSimConfig(RobotConfig):
         if not (isinstance(self.image_size, int) and self.image_size >= 16):
             bad.append(f"image_size={self.image_size!r} must be an int >= 16")
         if self.history_len < 1 or self.history_period_s <= 0:
-            bad.append(f"history_len={self.history_len} must be >= 1 and history_period_s={self.history_period_s} > 0")
+            bad.append(
+                f"need history_len={self.history_len} >= 1 and history_period_s={self.history_period_s} > 0"
+            )
         if self.controller_mode not in CONTROLLER_MODES:
             bad.append(f"controller_mode={self.controller_mode!r} not in {CONTROLLER_MODES}")
         if self.episode_signal not in EPISODE_SIGNALS:
             bad.append(f"episode_signal={self.episode_signal!r} not in {EPISODE_SIGNALS}")
         if self.episode_time_s <= 0 or self.reset_time_s < 0:
-            bad.append(f"episode_time_s={self.episode_time_s} must be > 0 and reset_time_s={self.reset_time_s} >= 0")
+            bad.append(
+                f"need episode_time_s={self.episode_time_s} > 0 and reset_time_s={self.reset_time_s} >= 0"
+            )
         if self.ft_noise_std < 0 or self.episode_index < 0:
-            bad.append(f"ft_noise_std={self.ft_noise_std} and episode_index={self.episode_index} must be >= 0")
+            bad.append(f"need ft_noise_std={self.ft_noise_std} and episode_index={self.episode_index} >= 0")
         if bad:
             raise ValueError("invalid CCVLAUR5eSimConfig: " + "; ".join(bad))
 
 
 @dataclass(frozen=True)
 class SimCamera:
-    """Descriptor of one rendered sim camera (lerobot-record sizes its image writers by ``len(robot.cameras)``)."""
+    """Descriptor of one rendered sim camera (lerobot-record sizes its image writers by
+    ``len(robot.cameras)``)."""
 
     name: str
     height: int
@@ -129,13 +138,15 @@ class SimCamera:
 
 
 def _record_loop_locals(max_depth: int = 6) -> dict[str, Any] | None:
-    """The locals of lerobot-record's ``record_loop`` if it is on the call stack (see the module docstring)."""
+    """The locals of lerobot-record's ``record_loop`` if it is on the call stack (see the module
+    docstring)."""
     f = sys._getframe(2)
     for _ in range(max_depth):
         if f is None:
             return None
         code = f.f_code
-        if code.co_name == "record_loop" and "control_time_s" in code.co_varnames and "dataset" in code.co_varnames:
+        names = code.co_varnames
+        if code.co_name == "record_loop" and "control_time_s" in names and "dataset" in names:
             return f.f_locals
         f = f.f_back
     return None
@@ -165,7 +176,9 @@ class CCVLAUR5eSim(Robot):
         self._fps_checked = False
         self._display = False
         self._stop_logged = False
-        self.operator_wrench = np.zeros(6)  # K_adm (x − x_h): the contact force the operator's spring asks for (N)
+        self.operator_wrench = np.zeros(
+            6
+        )  # K_adm (x − x_h): contact force the operator's spring asks for (N)
         self._shared_cfg: VGACCConfig | None = None
         self._shared_ctrl: VGACC | None = None
 
@@ -216,7 +229,7 @@ class CCVLAUR5eSim(Robot):
         self.reset_scene(c.episode_index)
         self._start_episode(c.episode_index)
         if c.channel in _ROBOTS:
-            logger.warning("ccvla_ur5e_sim: channel %r already had a robot; the new one replaces it", c.channel)
+            logger.warning("ccvla_ur5e_sim: channel %r had a robot; the new one replaces it", c.channel)
         _ROBOTS[c.channel] = self
 
     def disconnect(self) -> None:
@@ -290,7 +303,7 @@ class CCVLAUR5eSim(Robot):
         fps = loop.get("fps")
         if fps is not None and int(fps) != self.config.fps:
             raise ValueError(
-                f"ccvla_ur5e_sim: --robot.fps={self.config.fps} but lerobot-record runs at --dataset.fps={fps}; "
+                f"ccvla_ur5e_sim: --robot.fps={self.config.fps} but lerobot-record runs --dataset.fps={fps}; "
                 "set both to the same value (one tick advances 1/robot.fps of sim time)"
             )
         want = self.config.display_extras
@@ -321,8 +334,11 @@ class CCVLAUR5eSim(Robot):
             self._stop_logged = True
             reason = self.session.controller.fault or "protective stop"
             logger.warning(
-                "ccvla_ur5e_sim: PROTECTIVE STOP in episode %d at t=%.2f s (%s); the robot holds its pose and "
-                "ignores actions until the next scene reset", self.episode_index, self.session.sim.time, reason,
+                "ccvla_ur5e_sim: PROTECTIVE STOP in episode %d at t=%.2f s (%s); the robot holds its pose "
+                "and ignores actions until the next scene reset",
+                self.episode_index,
+                self.session.sim.time,
+                reason,
             )
 
     # ------------------------------------------------------------------ actions
@@ -342,17 +358,20 @@ class CCVLAUR5eSim(Robot):
             return dict(zip(schema.ACTION_NAMES, self._hold.tolist(), strict=True))
         missing = [n for n in schema.ACTION_NAMES if n not in action]
         if missing:
-            raise ValueError(f"ccvla_ur5e_sim: action lacks {missing}; expected the keys {list(schema.ACTION_NAMES)}")
+            raise ValueError(
+                f"ccvla_ur5e_sim: action lacks {missing}; expected keys {list(schema.ACTION_NAMES)}"
+            )
         a = np.array([float(action[n]) for n in schema.ACTION_NAMES])
         self._use(self._vgacc)
         s.apply_action(a)
         return {n: float(action[n]) for n in schema.ACTION_NAMES}
 
     def execute_shared(self, pos, quat, gripper: float, controller: VGACCConfig) -> dict[str, float]:
-        """Shared-teleop tick: servo toward the operator pose x_h = (``pos`` (3,) m, ``quat`` (4,) wxyz, base frame)
-        through the compensated admittance ``controller`` (see :mod:`lerobot_ccvla.control.shared_teleop`) for
-        1/fps s, and return the demonstration label: the actual TCP pose, the commanded gripper width (m) and
-        the measured (filtered) contact wrench, keyed by ``schema.ACTION_NAMES``.
+        """Shared-teleop tick: servo toward the operator pose x_h = (``pos`` (3,) m, ``quat`` (4,) wxyz, base
+        frame) through the compensated admittance ``controller`` (see
+        :mod:`lerobot_ccvla.control.shared_teleop`) for 1/fps s, and return the demonstration label: the
+        actual TCP pose, the commanded gripper width (m) and the measured (filtered) contact wrench, keyed by
+        ``schema.ACTION_NAMES``.
 
         The next :meth:`send_action` of the same tick commits without advancing. In the reset phase it holds.
         """

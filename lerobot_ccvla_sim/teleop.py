@@ -1,4 +1,4 @@
-"""``--teleop.type=ccvla_shared_teleop``: force-compensated shared teleoperation (paper §III-B) for lerobot-record.
+"""``--teleop.type=ccvla_shared_teleop``: force-compensated shared teleoperation (paper §III-B).
 
 What it does
 ------------
@@ -32,20 +32,20 @@ Headless / CI, the scripted expert is the operator::
         --dataset.single_task="wipe the whiteboard" --dataset.fps=10 --dataset.num_episodes=20 \\
         --dataset.episode_time_s=20 --dataset.reset_time_s=2 --dataset.push_to_hub=false --display_data=false
 
-Keyboard (``pip install pynput``; needs a desktop session): add ``--teleop.backend=keyboard --display_data=true``
-and watch the wrist camera and the ``ccvla/force/*`` plots in Rerun. Hold ``w/s`` (±x, away from / toward the
-front camera), ``a/d`` (±y), ``r/f`` (up/down); ``u/o``, ``i/k``, ``j/l`` roll/pitch/yaw; ``c`` closes and ``v``
-opens the gripper; hold ``shift`` for 25 % speed. To wipe with 40 N: move above the marks, lower with ``f``
-until contact shows in ``measured_fz``, keep ``f`` down until the force reads ≈ 40 N (≈ 4 cm of "virtual
-penetration" at K_adm = 1000), then slide with ``w/s``; release ``f``/press ``r`` to lift. lerobot's own keys
-still work: → ends the episode early, ← re-records it, Esc stops (use ``--robot.episode_signal=auto``, the
-default, so the robot follows them).
+Keyboard (``pip install pynput``; needs a desktop session): add ``--teleop.backend=keyboard
+--display_data=true`` and watch the wrist camera and the ``ccvla/force/*`` plots in Rerun. Hold ``w/s`` (±x
+of the robot base frame), ``a/d`` (±y), ``r/f`` (up/down); ``u/o``, ``i/k``, ``j/l``
+roll/pitch/yaw; ``c`` closes and ``v`` opens the gripper; hold ``shift`` for 25 % speed. To wipe with 40 N:
+move above the marks, lower with ``f`` until contact shows in ``measured_fz``, keep ``f`` down until the
+force reads ≈ 40 N (≈ 4 cm of "virtual penetration" at K_adm = 1000), then slide with ``w/s``; release
+``f``/press ``r`` to lift. lerobot's own keys still work: → ends the episode early, ← re-records it, Esc
+stops (use ``--robot.episode_signal=auto``, the default, so the robot follows them).
 
 3D mouse (``pip install pyspacemouse``, plus ``libhidapi`` and hidraw read access on Linux):
 ``--teleop.backend=spacemouse``. Push/pull/twist the cap: translation moves the TCP at up to
-``--teleop.linear_speed`` (default 5 cm/s), tilting it rotates at up to ``--teleop.angular_speed``; left button
-closes, right button opens. Press the cap down gently to load the contact: the deflection sets the speed of
-the virtual penetration, so a light push held for a second builds up the force smoothly.
+``--teleop.linear_speed`` (default 5 cm/s), tilting it rotates at up to ``--teleop.angular_speed``; left
+button closes, right button opens. Press the cap down gently to load the contact: the deflection sets the
+speed of the virtual penetration, so a light push held for a second builds up the force smoothly.
 Gamepad (``pip install pygame``): ``--teleop.backend=gamepad``: left stick x/y, right stick z and yaw,
 LB/RB roll, A close, B open. Softer ``--teleop.k_adm`` (e.g. 500) makes contact more forgiving; stiffer
 (2000) makes the force respond faster to the device.
@@ -76,11 +76,11 @@ class CCVLASharedTeleopConfig(TeleoperatorConfig):
     compensation: bool = True  # compensated virtual impedance on; false = uncompensated position teleop
     k_adm: float = 1000.0  # compensated virtual stiffness K_adm (N/m), translation
     k_adm_rot: float = 100.0  # rotational compliance of the shared controller (N·m/rad)
-    max_operator_force: float = 60.0  # leash: |x_h − x| ≤ this / K_adm per axis (N); keep it below the 75 N stop
+    max_operator_force: float = 60.0  # leash |x_h − x| ≤ this/K_adm per axis (N); < the 75 N stop
     linear_speed: float = 0.05  # TCP speed at full device deflection (m/s)
     angular_speed: float = 0.3  # angular speed at full device deflection (rad/s)
     gripper_speed: float = 0.05  # gripper opening speed (m/s) of the open/close keys or buttons
-    wrench_lpf_hz: float | None = None  # extra low-pass on the wrench fed to the admittance (Hz); None = sensor's
+    wrench_lpf_hz: float | None = None  # extra admittance wrench low-pass (Hz); None = sensor's
     expert: str | None = None  # scripted backend: "module:Class" of the expert (None = the task's default)
     gamepad_index: int = 0  # gamepad backend: pygame joystick index
     deadzone: float = 0.1  # gamepad / 3D mouse dead zone (fraction of full deflection)
@@ -90,7 +90,15 @@ class CCVLASharedTeleopConfig(TeleoperatorConfig):
         bad = []
         if self.backend not in BACKENDS:
             bad.append(f"backend={self.backend!r} not in {BACKENDS}")
-        for name in ("k_adm", "k_adm_rot", "max_operator_force", "linear_speed", "angular_speed", "gripper_speed"):
+        positive = (
+            "k_adm",
+            "k_adm_rot",
+            "max_operator_force",
+            "linear_speed",
+            "angular_speed",
+            "gripper_speed",
+        )
+        for name in positive:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and np.isfinite(v) and v > 0):
                 bad.append(f"{name}={v!r} must be > 0")
@@ -114,9 +122,13 @@ class CCVLASharedTeleop(Teleoperator):
 
         self.config = config
         self.backend: InputBackend = make_backend(
-            config.backend, k_adm=config.k_adm, compensated=config.compensation, expert=config.expert,
-            gamepad_index=config.gamepad_index, deadzone=config.deadzone,
-        )  # fmt: skip
+            config.backend,
+            k_adm=config.k_adm,
+            compensated=config.compensation,
+            expert=config.expert,
+            gamepad_index=config.gamepad_index,
+            deadzone=config.deadzone,
+        )
         self.operator = OperatorPose(
             config.linear_speed, config.angular_speed, leash=config.max_operator_force / config.k_adm
         )
@@ -152,7 +164,8 @@ class CCVLASharedTeleop(Teleoperator):
         """Nothing to configure."""
 
     def connect(self, calibrate: bool = True) -> None:
-        """Open the input device (the robot may connect later: it is looked up on the first ``get_action``)."""
+        """Open the input device (the robot may connect later: it is looked up on the first
+        ``get_action``)."""
         if self._connected:
             raise RuntimeError(f"{self} is already connected")
         self.backend.connect()
@@ -176,8 +189,9 @@ class CCVLASharedTeleop(Teleoperator):
         robot = connected_robot(self.config.channel)
         if robot is None or not robot.is_connected:
             raise RuntimeError(
-                f"ccvla_shared_teleop: no connected ccvla_ur5e_sim robot on channel {self.config.channel!r} in this "
-                "process; use it with --robot.type=ccvla_ur5e_sim (same --robot.channel / --teleop.channel)"
+                f"ccvla_shared_teleop: no connected ccvla_ur5e_sim robot on channel {self.config.channel!r} "
+                "in this process; use it with --robot.type=ccvla_ur5e_sim (same --robot.channel and "
+                "--teleop.channel)"
             )
         if id(robot) != self._robot_id:
             from lerobot_ccvla.control.shared_teleop import shared_controller_config
@@ -186,9 +200,12 @@ class CCVLASharedTeleop(Teleoperator):
             self._serial = None
             c = self.config
             self._ctrl_cfg = shared_controller_config(
-                c.k_adm, base=robot.session.config.controller, compensated=c.compensation,
-                k_adm_rot=c.k_adm_rot, wrench_lpf_hz=c.wrench_lpf_hz,
-            )  # fmt: skip
+                c.k_adm,
+                base=robot.session.config.controller,
+                compensated=c.compensation,
+                k_adm_rot=c.k_adm_rot,
+                wrench_lpf_hz=c.wrench_lpf_hz,
+            )
         return robot
 
     def _begin_episode(self, robot) -> None:

@@ -1,4 +1,4 @@
-"""Input backends of the ``ccvla_shared_teleop`` teleoperator: what an operator (or a script) commands each tick.
+"""Input backends of ``ccvla_shared_teleop``: what an operator (or a script) commands each tick.
 
 Every backend returns an :class:`OperatorCommand` per record-loop tick: either a normalised *twist* in [−1, 1]
 (device deflection; the teleop integrates it into the operator pose x_h) or an absolute operator *pose*
@@ -8,14 +8,15 @@ plug in.
 
 * ``keyboard`` — ``pynput`` (needs a desktop session / X display). Keys (held = move at full speed):
   ``w/s`` +x/−x, ``a/d`` +y/−y, ``r/f`` up/down (z), ``u/o`` roll ±, ``i/k`` pitch ±, ``j/l`` yaw ±,
-  ``c`` close the gripper, ``v`` open it, ``shift`` held = 25 % speed for fine contact work. The arrow keys and
-  Esc stay lerobot-record's own (next episode, re-record, stop).
+  ``c`` close the gripper, ``v`` open it, ``shift`` held = 25 % speed for fine contact work. The arrow keys
+  and Esc stay lerobot-record's own (next episode, re-record, stop).
 * ``gamepad`` — ``pygame`` joystick 0 (Xbox/PS layout): left stick x/y, right stick vertical z, right stick
   horizontal yaw, LB/RB roll ∓/±, A close, B open.
-* ``spacemouse`` — ``pyspacemouse`` (3Dconnexion SpaceMouse; on Linux it needs ``libhidapi`` and read access to
-  the hidraw device): translation → x/y/z, tilt → roll/pitch/yaw, left button close, right button open.
+* ``spacemouse`` — ``pyspacemouse`` (3Dconnexion SpaceMouse; on Linux it needs ``libhidapi`` and read access
+  to the hidraw device): translation → x/y/z, tilt → roll/pitch/yaw, left button close, right button open.
 * ``scripted`` — the task's scripted expert acting as the operator (headless, CI): it plans the contact
-  *pose*, and as a human would it pushes the operator pose ``K_adm⁻¹ F_d`` beyond it to get the expert's force.
+  *pose*, and as a human would it pushes the operator pose ``K_adm⁻¹ F_d`` beyond it to get the expert's
+  force.
 """
 
 from __future__ import annotations
@@ -103,8 +104,20 @@ class KeyboardBackend(InputBackend):
     """pynput key listener; see the module docstring for the key map."""
 
     name = "keyboard"
-    _AXES = {"w": (0, 1), "s": (0, -1), "a": (1, 1), "d": (1, -1), "r": (2, 1), "f": (2, -1),
-             "u": (3, 1), "o": (3, -1), "i": (4, 1), "k": (4, -1), "j": (5, 1), "l": (5, -1)}  # fmt: skip
+    _AXES = {
+        "w": (0, 1),
+        "s": (0, -1),
+        "a": (1, 1),
+        "d": (1, -1),
+        "r": (2, 1),
+        "f": (2, -1),
+        "u": (3, 1),
+        "o": (3, -1),
+        "i": (4, 1),
+        "k": (4, -1),
+        "j": (5, 1),
+        "l": (5, -1),
+    }
 
     def __init__(self) -> None:
         self._held: set[str] = set()
@@ -137,7 +150,8 @@ class KeyboardBackend(InputBackend):
             self._listener.start()
         except Exception as e:  # pynput raises backend-specific errors without a display
             raise BackendUnavailable(
-                f"pynput could not start a keyboard listener ({e}); the keyboard backend needs a desktop session "
+                f"pynput could not start a keyboard listener ({e}); the keyboard backend needs a desktop "
+                "session "
                 "(X display or macOS accessibility permission). Headless: use --teleop.backend=scripted"
             ) from e
 
@@ -215,10 +229,14 @@ class SpaceMouseBackend(InputBackend):
         try:
             ok = sm.open()
         except Exception as e:  # hidapi missing, permission denied, ...
-            raise BackendUnavailable(f"pyspacemouse could not open a 3D mouse ({e}); check libhidapi and permissions") from e
+            raise BackendUnavailable(
+                f"pyspacemouse could not open a 3D mouse ({e}); check libhidapi, permissions"
+            ) from e
         if not ok:
             raise BackendUnavailable(
-                "no 3D mouse (SpaceMouse) found by pyspacemouse: plug one in and give your user read access to its "
+                "no 3D mouse (SpaceMouse) found by pyspacemouse: plug one in and give your user read access "
+                "to "
+                "its "
                 "hidraw device, or use --teleop.backend=scripted"
             )
         self._sm, self._dev = sm, ok
@@ -247,7 +265,9 @@ def make_expert(task_id: str, name: str | None = None) -> Expert:
     else:
         family = task_id.split("_")[0]
         if family not in EXPERTS:
-            raise BackendUnavailable(f"no scripted expert is known for task {task_id!r} (families: {sorted(EXPERTS)})")
+            raise BackendUnavailable(
+                f"no scripted expert known for task {task_id!r} (families: {sorted(EXPERTS)})"
+            )
         module, cls = EXPERTS[family]
     try:
         return getattr(importlib.import_module(module), cls)()
@@ -261,12 +281,18 @@ def make_expert(task_id: str, name: str | None = None) -> Expert:
 class ScriptedBackend(InputBackend):
     """The task's scripted expert as the operator. Its targets (pose, gripper, desired wrench F_d) become the
     operator pose ``x_h = x_target − K_adm⁻¹ F_d`` (a human presses the device further until the force shows),
-    so the recorded forces come from the compensated contact, not from a feed-forward the operator cannot give."""
+    so the recorded forces come from the compensated contact, not from a feed-forward the operator cannot
+    give."""
 
     name = "scripted"
 
-    def __init__(self, k_adm: float, expert: Expert | None = None, expert_name: str | None = None,
-                 compensated: bool = True) -> None:  # fmt: skip
+    def __init__(
+        self,
+        k_adm: float,
+        expert: Expert | None = None,
+        expert_name: str | None = None,
+        compensated: bool = True,
+    ) -> None:
         self.k_adm = float(k_adm)
         self.expert = expert
         self.expert_name = expert_name
@@ -290,8 +316,15 @@ class ScriptedBackend(InputBackend):
         return OperatorCommand(pos=pos, quat=action_rotvec_to_quat(a[3:6]), gripper=float(a[6]))
 
 
-def make_backend(name: str, *, k_adm: float, compensated: bool = True, expert: str | None = None,
-                 gamepad_index: int = 0, deadzone: float = 0.1) -> InputBackend:  # fmt: skip
+def make_backend(
+    name: str,
+    *,
+    k_adm: float,
+    compensated: bool = True,
+    expert: str | None = None,
+    gamepad_index: int = 0,
+    deadzone: float = 0.1,
+) -> InputBackend:
     """Build a backend by name (``BACKENDS``); device packages are imported on ``connect()``."""
     if name == "scripted":
         return ScriptedBackend(k_adm, expert_name=expert, compensated=compensated)

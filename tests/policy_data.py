@@ -20,13 +20,20 @@ TASK = "press the button"
 
 def dataset_features(image_size: int = 32, history_len: int = 10, use_videos: bool = True) -> dict[str, Any]:
     """LeRobotDataset features of the DESIGN schema."""
-    img = {"dtype": "video" if use_videos else "image", "shape": (image_size, image_size, 3),
-           "names": ["height", "width", "channels"]}
+    img = {
+        "dtype": "video" if use_videos else "image",
+        "shape": (image_size, image_size, 3),
+        "names": ["height", "width", "channels"],
+    }
     names = list(schema.state_names(history_len))
     return {
         **{f"{schema.IMAGE_KEY_PREFIX}{cam}": dict(img) for cam in schema.CAMERA_NAMES},
         schema.STATE_KEY: {"dtype": "float32", "shape": (len(names),), "names": names},
-        schema.ACTION_KEY: {"dtype": "float32", "shape": (schema.ACTION_DIM,), "names": list(schema.ACTION_NAMES)},
+        schema.ACTION_KEY: {
+            "dtype": "float32",
+            "shape": (schema.ACTION_DIM,),
+            "names": list(schema.ACTION_NAMES),
+        },
     }
 
 
@@ -48,13 +55,15 @@ def _episode(rng: np.random.Generator, n_frames: int, history_len: int, image_si
         shade = int(np.clip(80 + 400 * (0.30 - z[i]), 0, 255))
         front = np.full((image_size, image_size, 3), shade, dtype=np.uint8)
         wrist = rng.integers(0, 255, (image_size, image_size, 3), dtype=np.uint8)
-        frames.append({
-            "observation.images.front": front,
-            "observation.images.wrist": wrist,
-            schema.STATE_KEY: state,
-            schema.ACTION_KEY: action,
-            "task": TASK,
-        })
+        frames.append(
+            {
+                "observation.images.front": front,
+                "observation.images.wrist": wrist,
+                schema.STATE_KEY: state,
+                schema.ACTION_KEY: action,
+                "task": TASK,
+            }
+        )
     return frames
 
 
@@ -94,8 +103,10 @@ def stats_from_arrays(**arrays: np.ndarray) -> dict[str, dict[str, torch.Tensor]
     out = {}
     for key, arr in arrays.items():
         arr = np.asarray(arr, dtype=np.float64).reshape(-1, arr.shape[-1])
-        out[key] = {name: torch.tensor(fn(arr, axis=0), dtype=torch.float32)
-                    for name, fn in (("mean", np.mean), ("std", np.std), ("min", np.min), ("max", np.max))}
+        out[key] = {
+            name: torch.tensor(fn(arr, axis=0), dtype=torch.float32)
+            for name, fn in (("mean", np.mean), ("std", np.std), ("min", np.min), ("max", np.max))
+        }
     return out
 
 
@@ -124,8 +135,13 @@ def history_task(n: int, history_len: int = 10, chunk: int = 4, image_size: int 
     action[..., 6] = np.where(label == 1, 0.08, 0.0)[:, None]
     action[..., 9] = np.where(label == 1, 30.0, -10.0)[:, None]
     img = np.full((n, 3, image_size, image_size), 0.5)
-    return {"state": state.astype(np.float32), "action": action.astype(np.float32), "label": label,
-            "front": img.astype(np.float32), "wrist": img.astype(np.float32)}
+    return {
+        "state": state.astype(np.float32),
+        "action": action.astype(np.float32),
+        "label": label,
+        "front": img.astype(np.float32),
+        "wrist": img.astype(np.float32),
+    }
 
 
 def tiny_policy(
@@ -146,8 +162,15 @@ def tiny_policy(
     from lerobot_ccvla.modeling_ccvla import CCVLAPolicy
     from lerobot_ccvla.processor_ccvla import make_ccvla_pre_post_processors
 
-    kw = {"model_size": "tiny", "device": "cpu", "chunk_size": chunk, "n_action_steps": chunk,
-          "history_len": history_len, "image_resolution": (image_size, image_size), "tokenizer_max_length": 16}
+    kw = {
+        "model_size": "tiny",
+        "device": "cpu",
+        "chunk_size": chunk,
+        "n_action_steps": chunk,
+        "history_len": history_len,
+        "image_resolution": (image_size, image_size),
+        "tokenizer_max_length": 16,
+    }
     kw.update(overrides)
     cfg = CCVLAConfig(**kw)
     cfg.input_features = {
@@ -159,7 +182,9 @@ def tiny_policy(
     cfg.set_dataset_feature_metadata(dataset_features(image_size, history_len))
     if stats is None:
         d = history_task(64, history_len, chunk, image_size, seed=123)
-        stats = stats_from_arrays(**{schema.STATE_KEY: d["state"], schema.ACTION_KEY: d["action"].reshape(-1, 13)})
+        stats = stats_from_arrays(
+            **{schema.STATE_KEY: d["state"], schema.ACTION_KEY: d["action"].reshape(-1, 13)}
+        )
     pre, post = make_ccvla_pre_post_processors(cfg, stats)
     torch.manual_seed(seed)
     return CCVLAPolicy(cfg), pre, post

@@ -9,8 +9,9 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 import numpy as np
 import pytest
 import torch
-
 from lerobot.processor import PolicyProcessorPipeline
+from policy_data import dataset_features, stats_from_arrays
+
 from lerobot_ccvla import schema
 from lerobot_ccvla.configuration_ccvla import OBS_WRENCH_HISTORY, VARIANTS, CCVLAConfig
 from lerobot_ccvla.processor_ccvla import (
@@ -18,7 +19,6 @@ from lerobot_ccvla.processor_ccvla import (
     CCVLATokenizerProcessorStep,
     make_ccvla_pre_post_processors,
 )
-from policy_data import dataset_features, stats_from_arrays
 
 torch.set_num_threads(1)
 H = 4
@@ -75,7 +75,9 @@ def test_state_names_come_from_dataset_and_are_checked():
     cfg.set_dataset_feature_metadata(dataset_features(16, H))
     assert cfg.state_feature_names == list(schema.state_names(H))
     with pytest.raises(ValueError, match="no 'names'"):
-        tiny().set_dataset_feature_metadata({"observation.state": {"dtype": "float32", "shape": (37,), "names": None}})
+        tiny().set_dataset_feature_metadata(
+            {"observation.state": {"dtype": "float32", "shape": (37,), "names": None}}
+        )
     names = [n for n in schema.state_names(H) if n != "wrench.tz"]
     with pytest.raises(ValueError, match="wrench.tz"):
         tiny().set_dataset_feature_metadata({"observation.state": {"names": names}})
@@ -104,7 +106,10 @@ def test_split_state_by_names_normalises_with_floor_and_clip():
 
     pos = {n: i for i, n in enumerate(shuffled)}
     fz = x[:, pos["wrench.fz"]]
-    mean, std = stats["observation.state"]["mean"][pos["wrench.fz"]], stats["observation.state"]["std"][pos["wrench.fz"]]
+    mean, std = (
+        stats["observation.state"]["mean"][pos["wrench.fz"]],
+        stats["observation.state"]["std"][pos["wrench.fz"]],
+    )
     torch.testing.assert_close(out["observation.state"][:, 9], (fz - mean) / max(float(std), 2.0))
     # torque std ~5e-3 N·m is floored at 0.2 N·m: a 1 N·m closed-loop reading gives ~5 sigma, not ~200
     x2 = x.clone()
@@ -139,8 +144,10 @@ def test_processors_save_and_reload_offline(tmp_path):
     cfg.set_dataset_feature_metadata(dataset_features(16, H))
     from lerobot.configs import FeatureType, PolicyFeature
 
-    cfg.input_features = {"observation.state": PolicyFeature(FeatureType.STATE, (13 + 6 * H,)),
-                          "observation.images.front": PolicyFeature(FeatureType.VISUAL, (3, 16, 16))}
+    cfg.input_features = {
+        "observation.state": PolicyFeature(FeatureType.STATE, (13 + 6 * H,)),
+        "observation.images.front": PolicyFeature(FeatureType.VISUAL, (3, 16, 16)),
+    }
     cfg.output_features = {"action": PolicyFeature(FeatureType.ACTION, (13,))}
     rng = np.random.default_rng(2)
     data, stats = _stats(cfg.state_feature_names, rng)
@@ -151,8 +158,11 @@ def test_processors_save_and_reload_offline(tmp_path):
     pre2 = PolicyProcessorPipeline.from_pretrained(tmp_path, config_filename="policy_preprocessor.json")
     names = [type(s).__name__ for s in pre2.steps]
     assert "CCVLASplitStateProcessorStep" in names and "CCVLATokenizerProcessorStep" in names
-    obs = {"observation.state": torch.tensor(data[0], dtype=torch.float32),
-           "observation.images.front": torch.rand(3, 16, 16), "task": "wipe the board"}
+    obs = {
+        "observation.state": torch.tensor(data[0], dtype=torch.float32),
+        "observation.images.front": torch.rand(3, 16, 16),
+        "task": "wipe the board",
+    }
     a, b = pre(dict(obs)), pre2(dict(obs))
     for key in ("observation.state", OBS_WRENCH_HISTORY, "observation.language.tokens"):
         torch.testing.assert_close(a[key], b[key], rtol=0, atol=0)

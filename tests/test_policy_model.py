@@ -103,7 +103,9 @@ def test_stage2_init_from_stage1_is_exact(tmp_path, data):
         for p in stage1.parameters():
             p.add_(0.01 * torch.randn_like(p))
     stage1.save_pretrained(tmp_path / "stage1")
-    stage2, _, _ = tiny_policy(H, chunk=T, stage=2, seed=2, init_from=str(tmp_path / "stage1"), freeze_vlm=True)
+    stage2, _, _ = tiny_policy(
+        H, chunk=T, stage=2, seed=2, init_from=str(tmp_path / "stage1"), freeze_vlm=True
+    )
 
     s1, s2 = stage1.state_dict(), stage2.state_dict()
     assert all(torch.equal(s1[k], s2[k]) for k in s1), "stage-I weights must be copied bit-exactly"
@@ -164,7 +166,8 @@ def test_paper_size_parameter_count_on_meta():
     from lerobot.policies.pi0.modeling_pi0 import PI0Pytorch
 
     with torch.device("meta"):
-        stock = count_parameters(PI0Pytorch(PI0Config(device="cpu")))
+        stock_model = PI0Pytorch(PI0Config(device="cpu"))
+        stock = count_parameters(stock_model)
         pi0 = CCVLAPytorch(CCVLAConfig(device="cpu", variant="pi0"))
         ccvla = CCVLAPytorch(CCVLAConfig(device="cpu", variant="ccvla", stage=2))
     assert count_parameters(pi0) == stock  # same size as lerobot's pi0 (pi0_base's 4.03 B)
@@ -172,12 +175,19 @@ def test_paper_size_parameter_count_on_meta():
     new = sum(p.numel() for n, p in ccvla.named_parameters() if f"model.{n}".startswith(NEW_MODULE_PREFIXES))
     assert new > 0 and count_parameters(ccvla) == stock + new
     assert new / stock < 0.03
+    # weight-compatible with lerobot's pi0 (pi0_base): every pi0 key exists with the same shape
+    stock_shapes = {f"model.{k}": tuple(v.shape) for k, v in stock_model.state_dict().items()}
+    cc_shapes = {f"model.{k}": tuple(v.shape) for k, v in ccvla.state_dict().items()}
+    assert all(cc_shapes.get(k) == shape for k, shape in stock_shapes.items())
+    assert all(k.startswith(NEW_MODULE_PREFIXES) for k in set(cc_shapes) - set(stock_shapes))
     assert ccvla.force_fusion_proj.weight.device.type == "meta"
 
 
 def test_small_preset_runs_forward_on_meta():
     """lerobot's gemma_300m VLM crashes (2048 vs 1024 projector); the small preset does not."""
-    cfg = CCVLAConfig(device="cpu", model_size="small", variant="ccvla", stage=2, chunk_size=4, n_action_steps=4)
+    cfg = CCVLAConfig(
+        device="cpu", model_size="small", variant="ccvla", stage=2, chunk_size=4, n_action_steps=4
+    )
     with torch.device("meta"):
         model = CCVLAPytorch(cfg)
         img = torch.zeros(1, 3, 224, 224)
@@ -186,8 +196,16 @@ def test_small_preset_runs_forward_on_meta():
         state = torch.zeros(1, 32)
         actions = torch.zeros(1, 4, 32)
         with model.force_context(torch.zeros(1, 13), torch.zeros(1, 10, 6)):
-            out = model.forward([img], [mask], tokens, torch.ones(1, 8, dtype=torch.bool), state, actions,
-                                torch.zeros(1, 4, 32), torch.full((1,), 0.5))
+            out = model.forward(
+                [img],
+                [mask],
+                tokens,
+                torch.ones(1, 8, dtype=torch.bool),
+                state,
+                actions,
+                torch.zeros(1, 4, 32),
+                torch.full((1,), 0.5),
+            )
     assert out.shape == (1, 4, 32)
     assert 1.7e9 < count_parameters(model) < 2.0e9
 
@@ -197,9 +215,22 @@ def test_weight_loading_never_silently_random(tmp_path, data):
         tiny_policy(H, chunk=T, init_from=str(tmp_path))
     stage1, _, _ = tiny_policy(H, chunk=T, stage=1)
     stage1.save_pretrained(tmp_path / "s1")
-    cfg2 = CCVLAConfig(**{**{k: getattr(stage1.config, k) for k in ("model_size", "chunk_size", "n_action_steps",
-                                                                      "image_resolution", "tokenizer_max_length")},
-                          "device": "cpu", "stage": 2})
+    cfg2 = CCVLAConfig(
+        **{
+            **{
+                k: getattr(stage1.config, k)
+                for k in (
+                    "model_size",
+                    "chunk_size",
+                    "n_action_steps",
+                    "image_resolution",
+                    "tokenizer_max_length",
+                )
+            },
+            "device": "cpu",
+            "stage": 2,
+        }
+    )
     cfg2.input_features, cfg2.output_features = stage1.config.input_features, stage1.config.output_features
     cfg2.state_feature_names = stage1.config.state_feature_names
     with pytest.raises(RuntimeError, match="init_from"):

@@ -1,4 +1,5 @@
-"""The real ``lerobot-record`` / ``lerobot-replay`` CLIs with ``ccvla_ur5e_sim`` + ``ccvla_shared_teleop`` (scripted).
+"""The real ``lerobot-record`` / ``lerobot-replay`` CLIs with ``ccvla_ur5e_sim`` + ``ccvla_shared_teleop``
+(scripted).
 
 Headless and offline: two short WB episodes at 10 fps with 32² video cameras, then the dataset is loaded with
 ``LeRobotDataset`` (pyav) and checked against the schema; ``--resume`` appends an episode without touching the
@@ -44,13 +45,25 @@ def _env(tmp: Path) -> dict[str, str]:
 def _record(tmp: Path, root: Path, num_episodes: int, resume: bool = False) -> subprocess.CompletedProcess:
     cmd = [
         str(BIN / "lerobot-record"),
-        "--robot.type=ccvla_ur5e_sim", "--robot.task=wb_base", "--robot.image_size=32", f"--robot.fps={FPS}",
-        "--teleop.type=ccvla_shared_teleop", "--teleop.backend=scripted",
-        f"--dataset.repo_id={REPO}", f"--dataset.root={root}", "--dataset.single_task=wipe the whiteboard",
-        f"--dataset.fps={FPS}", f"--dataset.num_episodes={num_episodes}", f"--dataset.episode_time_s={EPISODE_S}",
-        "--dataset.reset_time_s=1", "--dataset.push_to_hub=false", "--dataset.no_stamp=true",
-        "--display_data=false", "--play_sounds=false", f"--resume={str(resume).lower()}",
-    ]  # fmt: skip
+        "--robot.type=ccvla_ur5e_sim",
+        "--robot.task=wb_base",
+        "--robot.image_size=32",
+        f"--robot.fps={FPS}",
+        "--teleop.type=ccvla_shared_teleop",
+        "--teleop.backend=scripted",
+        f"--dataset.repo_id={REPO}",
+        f"--dataset.root={root}",
+        "--dataset.single_task=wipe the whiteboard",
+        f"--dataset.fps={FPS}",
+        f"--dataset.num_episodes={num_episodes}",
+        f"--dataset.episode_time_s={EPISODE_S}",
+        "--dataset.reset_time_s=1",
+        "--dataset.push_to_hub=false",
+        "--dataset.no_stamp=true",
+        "--display_data=false",
+        "--play_sounds=false",
+        f"--resume={str(resume).lower()}",
+    ]
     return subprocess.run(cmd, env=_env(tmp), capture_output=True, text=True, timeout=400)
 
 
@@ -59,7 +72,12 @@ def _frames(root: Path):
 
     ds = LeRobotDataset(REPO, root=root, video_backend="pyav")
     cols = ds.hf_dataset.with_format("numpy")
-    return ds, np.stack(cols["observation.state"]), np.stack(cols["action"]), np.asarray(cols["episode_index"])
+    return (
+        ds,
+        np.stack(cols["observation.state"]),
+        np.stack(cols["action"]),
+        np.asarray(cols["episode_index"]),
+    )
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +94,9 @@ def test_record_writes_the_schema_dataset(recorded):
     ds, state, action, ep = _frames(root)
     assert ds.num_episodes == 2 and ds.fps == FPS
     assert ds.meta.robot_type == "ccvla_ur5e_sim"
-    assert list(ds.features["observation.state"]["names"]) == list(schema.state_names(schema.DEFAULT_HISTORY_LEN))
+    assert list(ds.features["observation.state"]["names"]) == list(
+        schema.state_names(schema.DEFAULT_HISTORY_LEN)
+    )
     assert list(ds.features["action"]["names"]) == list(schema.ACTION_NAMES)
     for cam in schema.CAMERA_NAMES:
         ft = ds.features[f"observation.images.{cam}"]
@@ -97,7 +117,7 @@ def test_wrench_history_is_consistent_with_the_wrench_stream(recorded):
     _, state, action, ep = _frames(root)
     names = list(schema.state_names(schema.DEFAULT_HISTORY_LEN))
     fz = state[:, names.index("wrench.fz")]
-    hist = state[:, len(schema.PROPRIO_NAMES):].reshape(len(state), schema.DEFAULT_HISTORY_LEN, 6)
+    hist = state[:, len(schema.PROPRIO_NAMES) :].reshape(len(state), schema.DEFAULT_HISTORY_LEN, 6)
     same = ep[1:] == ep[:-1]
     assert fz.max() > 20.0, "the recorded episodes should reach the 40 N wiping contact"
     # fps 10 and period 0.1 s: one new block per frame, older entries shift by one
@@ -106,7 +126,7 @@ def test_wrench_history_is_consistent_with_the_wrench_stream(recorded):
     # that period, approximated by the trapezoid of its two endpoint samples
     err = np.abs(hist[1:, -1, 2] - 0.5 * (fz[1:] + fz[:-1]))[same]
     assert np.median(err) < 0.5 and err.max() < 6.0, (np.median(err), err.max())
-    # the action label is the demonstrated contact: the pose reached and the wrench measured at the end of the tick
+    # the action label is the demonstrated contact: pose reached and wrench measured at the end of the tick
     np.testing.assert_allclose(action[:-1, 9][same], fz[1:][same], atol=1e-4)
     np.testing.assert_allclose(action[:-1, :3][same], state[1:, :3][same], atol=1e-5)
 
@@ -125,10 +145,22 @@ def test_resume_keeps_finished_episodes_and_replay_cli_runs(recorded):
     assert np.abs(e0[:m] - e2[:m]).max() > 1e-3
 
     replay = subprocess.run(
-        [str(BIN / "lerobot-replay"), "--robot.type=ccvla_ur5e_sim", "--robot.task=wb_base", "--robot.image_size=32",
-         "--robot.episode_index=1", f"--dataset.repo_id={REPO}", f"--dataset.root={root}", "--dataset.episode=1",
-         f"--dataset.fps={FPS}", "--play_sounds=false"],
-        env=_env(tmp), capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+        [
+            str(BIN / "lerobot-replay"),
+            "--robot.type=ccvla_ur5e_sim",
+            "--robot.task=wb_base",
+            "--robot.image_size=32",
+            "--robot.episode_index=1",
+            f"--dataset.repo_id={REPO}",
+            f"--dataset.root={root}",
+            "--dataset.episode=1",
+            f"--dataset.fps={FPS}",
+            "--play_sounds=false",
+        ],
+        env=_env(tmp),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert replay.returncode == 0, replay.stderr[-4000:]
     assert "PROTECTIVE STOP" not in replay.stderr

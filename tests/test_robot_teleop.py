@@ -44,9 +44,13 @@ def test_features_follow_the_schema_while_disconnected(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize(
     "kwargs, match",
-    [({"fps": 0}, "fps"), ({"episode_signal": "bogus"}, "episode_signal"), ({"controller_mode": "x"}, "controller_mode"),
-     ({"task": "nope"}, "Unknown CC-VLA task")],
-)  # fmt: skip
+    [
+        ({"fps": 0}, "fps"),
+        ({"episode_signal": "bogus"}, "episode_signal"),
+        ({"controller_mode": "x"}, "controller_mode"),
+        ({"task": "nope"}, "Unknown CC-VLA task"),
+    ],
+)
 def test_robot_config_validation(kwargs, match):
     from lerobot_ccvla_sim.robot import CCVLAUR5eSimConfig
 
@@ -68,8 +72,9 @@ def test_teleop_config_validation_and_missing_robot(tmp_path, monkeypatch):
         t.get_action()
 
 
-@pytest.mark.parametrize("backend, package", [("keyboard", "pynput"), ("gamepad", "pygame"),
-                                              ("spacemouse", "pyspacemouse")])  # fmt: skip
+@pytest.mark.parametrize(
+    "backend, package", [("keyboard", "pynput"), ("gamepad", "pygame"), ("spacemouse", "pyspacemouse")]
+)
 def test_device_backends_name_the_missing_package(backend, package, tmp_path, monkeypatch):
     if importlib.util.find_spec(package) is not None:
         pytest.skip(f"{package} is installed here; the missing-package message cannot be checked")
@@ -125,14 +130,15 @@ def test_protective_stop_is_logged_and_the_robot_holds(robot, caplog):
             if robot.protective_stop:
                 break
         assert robot.protective_stop
-        held = s.sim.tcp_pose()[0]
+        held_ref = s.last_output.pos.copy()
         for _ in range(3):
             obs = robot.get_observation()
             robot.send_action(dict(zip(schema.ACTION_NAMES, target.tolist(), strict=True)))
+            np.testing.assert_allclose(s.last_output.pos, held_ref, atol=1e-9)  # the reference is frozen
     assert "PROTECTIVE STOP" in caplog.text
     assert caplog.text.count("PROTECTIVE STOP") == 1
     assert np.isfinite([obs[n] for n in robot.state_names]).all()
-    assert np.linalg.norm(s.sim.tcp_pose()[0] - held) < 2e-3  # holds instead of following the action
+    assert s.sim.tcp_pose()[0][2] > target[2] + 0.02  # it never followed the action into the board
     robot.reset_scene(0)
     assert not robot.protective_stop
 

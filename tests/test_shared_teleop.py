@@ -4,7 +4,8 @@
 * the same operator motion into the (stiff) whiteboard: without compensation the position-controlled robot
   trips the 75 N stop; with it the force is K_enew · Δx_o within 20 %, where K_e is measured by a probe;
 * a WB episode demonstrated through the scripted shared teleop and replayed through VG-ACC (the Robot's
-  ``send_action`` with the recorded actions) reproduces the normal force (MAE < 10 %) and the TCP path (< 5 mm).
+  ``send_action`` with the recorded actions) reproduces the normal force (MAE < 10 %) and the TCP path (< 5
+  mm).
 """
 
 from __future__ import annotations
@@ -40,8 +41,9 @@ def test_shared_controller_config_and_operator_pose():
     with pytest.raises(ValueError, match="k_adm"):
         shared_controller_config(0.0)
     # pressing down with 40 N at K_adm = 1000 puts the operator 4 cm below the contact pose
-    np.testing.assert_allclose(operator_pose_for_wrench([0.5, 0.1, 0.12], [0, 0, 40, 0, 0, 0], 1000.0),
-                               [0.5, 0.1, 0.08])  # fmt: skip
+    np.testing.assert_allclose(
+        operator_pose_for_wrench([0.5, 0.1, 0.12], [0, 0, 40, 0, 0, 0], 1000.0), [0.5, 0.1, 0.08]
+    )
     op = OperatorPose(0.05, 0.3, leash=0.06)
     op.reset([0.5, 0.1, 0.2], [0.0, 1.0, 0.0, 0.0])
     op.integrate([0, 0, -1, 0, 0, 0], 0.1)
@@ -168,11 +170,14 @@ def test_compensation_softens_contact_as_the_paper_says(rig):
     f_comp = comp["fz"][-5:].mean()
     k_new = float(equivalent_stiffness(k_env, k_adm))
     expected = k_new * depth
-    print(f"K_e {k_env:.0f} N/m, K_enew {k_new:.0f} N/m: compensated {f_comp:.2f} N vs formula {expected:.2f} N "
-          f"(ratio {f_comp / expected:.3f}); uncompensated max {plain['fz'].max():.1f} N, stop {plain['stop'].any()}")
+    print(
+        f"K_e {k_env:.0f} N/m, K_enew {k_new:.0f} N/m: compensated {f_comp:.2f} N, formula {expected:.2f} N "
+        f"(ratio {f_comp / expected:.3f}); uncompensated max {plain['fz'].max():.1f} N, "
+        f"stop {plain['stop'].any()}"
+    )
     assert f_comp < 75.0 and f_comp < plain["fz"].max()
     assert f_comp == pytest.approx(expected, rel=0.2), (
-        f"compensated force {f_comp:.2f} N vs K_enew·Δx = {k_new:.0f}·{depth} = {expected:.2f} N (K_e {k_env:.0f} N/m)"
+        f"compensated {f_comp:.2f} N vs K_enew·Δx = {k_new:.0f}·{depth} = {expected:.2f} N (K_e {k_env:.0f})"
     )
 
 
@@ -206,7 +211,9 @@ def test_replay_reproduces_demonstrated_force_and_path(rig):
     assert contact.sum() > 50 and demo[contact, idx].mean() == pytest.approx(40.0, rel=0.1)
     mae = np.abs(rep[contact, idx] - demo[contact, idx]).mean() / demo[contact, idx].mean()
     path_err = np.linalg.norm(rep[:, :3] - demo[:, :3], axis=1).max()
-    print(f"replay: force MAE {100 * mae:.2f} %, max path error {1e3 * path_err:.2f} mm over {len(actions)} frames")
+    print(
+        f"replay: force MAE {100 * mae:.2f} %, max path error {1e3 * path_err:.2f} mm, {len(actions)} frames"
+    )
     assert mae < 0.10, f"replayed normal force MAE {100 * mae:.1f} % of the demonstrated force"
     assert path_err < 0.005, f"replayed TCP path deviates by up to {1e3 * path_err:.2f} mm"
     assert not robot.protective_stop

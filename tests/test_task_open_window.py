@@ -108,6 +108,7 @@ def test_pull_along_the_arc_opens_the_hinge_even_when_stiff(stiff_session):
     assert not s.protective_stop
     assert m["window_angle"] >= 30.0
     assert m["ow1_success"] == 1.0 and m["phase"] == 2.0
+    assert m["handle_angle"] >= 30.0  # the sash moved with the hand on the bar
     assert m["max_filtered_force"] < 40.0
     assert s.sim.gripper_width() < 0.03  # still holding the bar
 
@@ -136,6 +137,8 @@ def test_expert_opens_the_window_in_both_phases(variable_session, seed):
     m = run_episode(s, expert, np.random.default_rng(seed))
     assert m["protective_stop"] == 0.0
     assert m["ow1_success"] == 1.0 and m["phase"] == 2.0
+    assert m["handle_angle"] >= OW1_DEG  # OW-1 came from the pull on the handle
+    assert m["handle_angle"] < 60.0  # ... and OW-2 from the push, not from dragging the handle along
     assert m["ow2_success"] == 1.0 and m["window_angle"] >= OW2_DEG > OW1_DEG
     assert m["success"] == 1.0 and s.task.is_success()
     assert m["episode_steps"] <= 300  # ≤ 30 s of sim at 10 fps

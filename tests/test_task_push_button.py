@@ -44,11 +44,12 @@ def sessions():
 
 def _go(session: SimSession, pos, fz: float = 0.0, n: int = 1) -> None:
     for _ in range(n):
-        session.apply_action(action_from_pose(np.asarray(pos, float), TOOL_DOWN, 0.0, np.array([0, 0, fz, 0, 0, 0])))
+        wrench = np.array([0.0, 0.0, fz, 0.0, 0.0, 0.0])
+        session.apply_action(action_from_pose(np.asarray(pos, float), TOOL_DOWN, 0.0, wrench))
 
 
 def _press(session: SimSession, fz: float, seconds: float = 2.5) -> None:
-    """Hover over the cap, descend to contact, then hold the pose target at the contact height with F_d = fz."""
+    """Hover over the cap, descend to contact, then hold the pose target at the contact height, F_d = fz."""
     p = session.task.privileged_state()
     xy = p["housing_pos"][:2]
     z_touch = p["cap_top_z"] + p["pad_tip"]
@@ -124,7 +125,7 @@ def test_latch_survives_withdrawal_and_reset_restores(sessions):
 
 
 def _project(model, data, cam: str, pts: np.ndarray, size: int) -> np.ndarray:
-    """Pinhole projection (MuJoCo camera: looks along −z, y up) of world points (N, 3) to pixel coords (N, 2)."""
+    """Pinhole projection (MuJoCo camera: looks along −z, y up) of world points (N, 3) to pixels (N, 2)."""
     cid = model.camera(cam).id
     R = data.cam_xmat[cid].reshape(3, 3)
     pc = (pts - data.cam_xpos[cid]) @ R
@@ -156,8 +157,8 @@ def test_latch_is_invisible_to_the_cameras(sessions):
     shifted = scene(0.0, shift=0.01)
     scene(q_latched)
     for cam in ("front", "wrist"):
-        move = np.linalg.norm(_project(model, data, cam, rim_latched, size) - _project(model, data, cam, rim_rest, size),
-                              axis=1)
+        uv_latched = _project(model, data, cam, rim_latched, size)
+        move = np.linalg.norm(uv_latched - _project(model, data, cam, rim_rest, size), axis=1)
         assert move.max() <= 0.5, (cam, move.max())
         diff = np.abs(latched[cam].astype(int) - unlatched[cam].astype(int)).max(axis=2)
         nuisance = np.abs(shifted[cam].astype(int) - unlatched[cam].astype(int)).max(axis=2)
@@ -207,7 +208,9 @@ def test_seeded_reset_is_deterministic(sessions):
     def snapshot(seed: int):
         s.reset(np.random.default_rng(seed))
         p = s.task.privileged_state()
-        return np.concatenate([p["housing_pos"], p["cap_pos"], s.sim.arm_q(), [s.sim.gripper_width()], s.state_vector()])
+        sim = s.sim
+        return np.concatenate([p["housing_pos"], p["cap_pos"], sim.arm_q(), [sim.gripper_width()],
+                               s.state_vector()])
 
     a, b, c = snapshot(7), snapshot(7), snapshot(8)
     np.testing.assert_array_equal(a, b)

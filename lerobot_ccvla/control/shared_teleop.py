@@ -24,9 +24,9 @@ and no feed-forward (F_d = 0), run at the 500 Hz control rate with VG-ACC's rate
 the robot's own velocity (VG-ACC's ``damping_reference="absolute"``), not on ẋ − ẋ_h: in contact the force
 then depends only on *where* the operator is (K_adm (x − x_h)), not on how fast the device moves, which with
 the relative damper added D·ẋ_h (40 N at 9 cm/s) and tripped the stop; in free space the robot follows x_h
-through a first-order lag D/K_adm (0.4 s at the defaults), which the operator closes visually. Its static solution
-is exactly the paper's shifted reference ``x = x_h + K_adm⁻¹ F_ext``; the mass and damper only low-pass the
-shift (a stable, filtered version of the same law). Closing the loop through the environment,
+through a first-order lag D/K_adm (0.4 s at the defaults), which the operator closes visually. Its static
+solution is exactly the paper's shifted reference ``x = x_h + K_adm⁻¹ F_ext``; the mass and damper only
+low-pass the shift (a stable, filtered version of the same law). Closing the loop through the environment,
 ``F_ext = K_e (x_e − x)`` gives ``F_ext = K_e (I + K_e K_adm⁻¹)⁻¹ (x_e − x_h)``: the paper's K_enew.
 :func:`shared_controller_config` builds that VG-ACC configuration; ``compensated=False`` gives the baseline
 the paper starts from (a position-controlled robot: VG-ACC's ``"position"`` mode, reference = x_h).
@@ -34,8 +34,8 @@ the paper starts from (a position-controlled robot: VG-ACC's ``"position"`` mode
 The operator side
 -----------------
 :class:`OperatorPose` integrates device twists (normalised to [−1, 1]) into the operator pose x_h, and bounds
-how far x_h may lead the robot's measured pose (a *leash* of ``max_operator_force / K_adm`` per axis), so a key
-held down never winds up an unbounded spring: quasi-statically the contact force stays below
+how far x_h may lead the robot's measured pose (a *leash* of ``max_operator_force / K_adm`` per axis), so a
+key held down never winds up an unbounded spring: quasi-statically the contact force stays below
 ``max_operator_force`` (< the 75 N stop). :func:`operator_pose_for_wrench` is what a scripted operator uses to
 turn a desired contact force into an operator pose: ``x_h = x_target − K_adm⁻¹ F_d``.
 """
@@ -61,8 +61,8 @@ __all__ = [
 def equivalent_stiffness(k_env, k_adm) -> np.ndarray:
     """The paper's ``K_enew = K_e (I + K_e K_adm⁻¹)⁻¹`` (N/m).
 
-    ``k_env``, ``k_adm``: scalars, (n,) diagonals or (n, n) matrices (positive definite). Returns the same kind
-    (scalar → 0-d array, vector → vector, matrix → matrix).
+    ``k_env``, ``k_adm``: scalars, (n,) diagonals or (n, n) matrices (positive definite). Returns the same
+    kind (scalar → 0-d array, vector → vector, matrix → matrix).
     """
     ke = np.asarray(k_env, dtype=float)
     ka = np.asarray(k_adm, dtype=float)
@@ -109,8 +109,8 @@ def shared_controller_config(
 
 def operator_pose_for_wrench(target_pos, wrench_d, k_adm: float) -> np.ndarray:
     """Operator position (3,) m that makes the compensated robot settle at ``target_pos`` with contact force
-    ``wrench_d[:3]`` (N, environment on tool): ``x_h = x_target − K_adm⁻¹ F_d`` (pressing down with F_d,z = +40 N
-    puts the operator 40/K_adm below the contact height)."""
+    ``wrench_d[:3]`` (N, environment on tool): ``x_h = x_target − K_adm⁻¹ F_d`` (pressing down with F_d,z =
+    +40 N puts the operator 40/K_adm below the contact height)."""
     return np.asarray(target_pos, dtype=float)[:3] - np.asarray(wrench_d, dtype=float)[:3] / float(k_adm)
 
 
@@ -124,8 +124,12 @@ class OperatorPose:
     def __init__(
         self, linear_speed: float, angular_speed: float, leash: float, leash_rot: float = 0.5
     ) -> None:
-        for name, v in (("linear_speed", linear_speed), ("angular_speed", angular_speed), ("leash", leash),
-                        ("leash_rot", leash_rot)):  # fmt: skip
+        for name, v in (
+            ("linear_speed", linear_speed),
+            ("angular_speed", angular_speed),
+            ("leash", leash),
+            ("leash_rot", leash_rot),
+        ):
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"OperatorPose: {name} must be > 0, got {v}")
         self.linear_speed, self.angular_speed = float(linear_speed), float(angular_speed)
@@ -139,7 +143,8 @@ class OperatorPose:
         self.quat = np.asarray(quat, dtype=float) / np.linalg.norm(quat)
 
     def integrate(self, twist, dt: float) -> None:
-        """Advance by a normalised device twist (6,) in [−1, 1] (vx vy vz wx wy wz, base frame) for ``dt`` s."""
+        """Advance by a normalised device twist (6,) in [−1, 1] (vx vy vz wx wy wz, base frame) for ``dt``
+        s."""
         tw = np.clip(np.asarray(twist, dtype=float).reshape(6), -1.0, 1.0)
         self.pos = self.pos + self.linear_speed * dt * tw[:3]
         dq = quat_from_rotvec(self.angular_speed * dt * tw[3:])

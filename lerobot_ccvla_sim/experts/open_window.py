@@ -3,7 +3,10 @@ closed fingers against the sash's outer face next to the free-edge lip and push 
 opening (OW-2).
 
 It acts only through VG-ACC actions (13-D: TCP pose target, gripper width, desired wrench); it reads the
-privileged scene state (hinge pose, sash dimensions) and the measured window angle, never writes to the sim.
+privileged scene state (hinge pose, sash dimensions) and the measured window angle (to re-plan phase 2 from
+the angle phase 1 actually reached, and to keep the push target close to the sash), never writes to the sim.
+Desired wrenches follow the schema's sign (environment on tool): resisting the motion along the opening
+direction ``t`` reads ``−F·t``.
 
 Motion plan (base frame; ``a = φ + θ`` is the sash's absolute yaw, see :mod:`..tasks.open_window`):
 
@@ -30,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lerobot_ccvla.control.rotations import action_rotvec_to_quat
+from lerobot_ccvla.control.rotations import action_rotvec_to_quat, slerp
 from lerobot_ccvla_sim.experts.base import Expert
 from lerobot_ccvla_sim.session import SimSession, action_from_pose
 
@@ -65,9 +68,7 @@ def _quat(yaw: float, tilt: np.ndarray) -> np.ndarray:
 
 
 def _line(p0: Pose, p1: Pose) -> Callable[[float], Pose]:
-    """Straight blend between two poses (position, yaw-only quat via the rotvec, gripper, wrench)."""
-    from lerobot_ccvla.control.rotations import slerp
-
+    """Blend between two targets: straight line in position, SLERP in orientation, linear gripper/wrench."""
     def fn(s: float) -> Pose:
         return (
             p0[0] + s * (p1[0] - p0[0]),

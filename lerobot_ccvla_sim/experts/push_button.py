@@ -9,20 +9,27 @@ Phases (one action per policy step, 1/fps s):
    top), with an operator-like lateral aim error (≤ ``AIM_NOISE`` = 3 mm in each axis), a random speed and a
    small random tilt; the gripper closes on the way (closed fingers make a 22 × 16 mm pressing face).
 2. ``descend``: min-jerk straight down to 2 mm above contact, at 1.5–3 cm/s, no feed-forward force.
-3. ``press``: the pose target moves to ``PRESS_BELOW_LATCH`` (1.5 mm) below the latch depth while the
-   action's wrench ramps fz from 0 to ``F_press`` (27–33 N, ``fz > 0`` = the button pushes up on the tool)
-   over 0.8–1.2 s, then holds. The feed-forward is required: in the "variable" mode the demanded axis
-   softens to K_min = 400 N/m, and K·Δx alone (≈2.6 N) could never reach the ≈23 N latch force.
-   Click detection (armed once the commanded fz ≥ ``ARM_FORCE``): with ``M`` the running maximum of the
-   measured fz (the session's block-mean wrench history and its filtered current wrench), the click is the
-   first step at which the newest block mean falls ``DROP_BLOCK`` below ``M`` or the current filtered fz
-   falls ``DROP_NOW`` below ``M`` (the spring force collapses from ≈23 N to ≈2–4 N while the cap travels to
-   its hard stop). Without a click for ``PRESS_TIMEOUT`` s the expert gives up and withdraws anyway.
+3. ``press``: *seat* for ``T_SEAT`` (1.2 s): the pose target goes to 1 mm below the contact height and the
+   action's wrench ramps fz to ``F_SEAT`` = 12 N (``fz > 0`` = the button pushes up on the tool), so the
+   force-demanded z axis of the "variable" mode softens to K_min = 400 N/m before the target moves on; then
+   *push*: the pose target moves to ``PRESS_BELOW_LATCH`` (1.5 mm) below the latch depth and fz ramps at
+   6–10 N/s (operator-like) up to ``F_press`` (27–33 N). The feed-forward is required: with F_d = 0 the
+   demanded axis would not soften, and at K_min the spring term K·Δx (≈2.6 N) could never reach the ≈23 N
+   latch force.
+   Click detection (armed once the commanded fz ≥ ``ARM_FORCE`` = 16 N): with ``M`` the running maximum of
+   the measured fz (the newest block mean of the session's wrench history and its filtered current wrench,
+   read once per policy step), the click is the first step at which the newest block mean falls
+   ``DROP_BLOCK`` (2 N) below ``M`` or the filtered fz falls ``DROP_NOW`` (5 N) below ``M``: at the latch the
+   spring force collapses from ≈23 N to ≈2–4 N for ≈40 ms while the cap travels to its hard stop, and the
+   slow ramp keeps the force after the hard stop (≈F_d) from masking that dip in the 0.1 s block mean.
+   Before the latch the measured force only rises (worst pre-latch dip below ``M`` over 70 seeded episodes:
+   0.8 N). Without a click for ``PRESS_TIMEOUT`` (5 s) the expert withdraws anyway.
 4. ``release``: F_d drops to 0 and the pose target is the measured pose for 0.2–0.4 s (operator's dwell).
 5. ``withdraw``: min-jerk up to 5–7 cm above the cap (> the task's 3 cm success clearance); then hold.
 
-:attr:`PushButtonExpert.click_step` (policy step of the detected click, or ``None``) and
-:attr:`PushButtonExpert.timed_out` report how the press ended.
+:attr:`PushButtonExpert.click_step` (1-based policy step at which the click was detected, or ``None``),
+:attr:`PushButtonExpert.timed_out` and :attr:`PushButtonExpert.press_log` (per press step: step, newest block
+mean fz, filtered fz, previous and new commanded fz, N) report how the press went.
 """
 
 from __future__ import annotations
@@ -97,7 +104,8 @@ class PushButtonExpert(Expert):
 
     # ------------------------------------------------------------------ acting
     def _action(self, pos: np.ndarray, quat: np.ndarray, fz: float = 0.0) -> np.ndarray:
-        return action_from_pose(pos, quat, 0.0 if self.phase != "approach" else self._grip, np.array([0, 0, fz, 0, 0, 0.0]))
+        grip = self._grip if self.phase == "approach" else 0.0
+        return action_from_pose(pos, quat, grip, np.array([0.0, 0.0, fz, 0.0, 0.0, 0.0]))
 
     def _next_phase(self, name: str) -> None:
         self.phase = name

@@ -53,6 +53,7 @@ class WipeExpert(WaypointExpert):
             jitter = noise * rng.uniform(-0.002, 0.002)
             wps.append(Waypoint((x1 - x0) / speed, np.array([x, y + jitter, z_contact]), quat, grip, f_press))
         last = wps[-1].pos
-        wps.append(Waypoint(0.5, last.copy(), quat, grip, zero))
+        # Release and lift together: the feed-forward drops at once in the controller, the pad leaves the board.
+        wps.append(Waypoint(0.3, last + np.array([0, 0, 0.01]), quat, grip, zero))
         wps.append(Waypoint(1.0, last + np.array([0, 0, 0.05 - self.misplace_z]), quat, grip, zero))
         return wps

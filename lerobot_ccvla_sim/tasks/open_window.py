@@ -51,6 +51,9 @@ Success rules
 * OW-2 (phase 2, the full task) holds while θ ≥ ``OW2_DEG`` (80°) after OW-1 was reached;
   :meth:`OpenWindowTask.is_success` = OW-2. The session adds "no protective stop" to its own ``success``.
 * ``phase`` = 1 until OW-1 is latched, then 2.
+* Diagnostics: ``max_window_angle`` (deg), ``handle_angle`` (the largest θ, deg, seen while a tool geom
+  touched the handle bar: how far the *pull* got), ``ow1_time_s``, ``sash_contact_time_s`` (tool touching
+  any sash part; both sampled at 50 Hz).
 """
 
 from __future__ import annotations
@@ -264,6 +267,7 @@ class OpenWindowTask(Task):
         self._sash_gids = {
             m.geom(n).id for n in ("ow_sash", "ow_edge", "ow_handle", "ow_standoff_0", "ow_standoff_1")
         }
+        self._handle_gid = m.geom("ow_handle").id
         self._tool_gids = sim.tool_geom_ids()
 
     # ------------------------------------------------------------------ episode
@@ -290,6 +294,7 @@ class OpenWindowTask(Task):
         self._ow1_time = float("nan")
         self._tick = 0
         self._contact_ticks = 0
+        self._handle_angle = 0.0
 
     def on_control_step(self, sim: UR5eSim, wrench: np.ndarray) -> None:
         self._tick += 1
@@ -300,21 +305,27 @@ class OpenWindowTask(Task):
         if not self._ow1 and a >= math.radians(OW1_DEG):
             self._ow1 = True
             self._ow1_time = sim.time
-        if self._tick % 10 == 0 and self.tool_touches_sash(sim):
-            self._contact_ticks += 10
+        if self._tick % 10 == 0:
+            touching, on_handle = self.tool_contacts(sim)
+            if touching:
+                self._contact_ticks += 10
+            if on_handle and a > self._handle_angle:
+                self._handle_angle = a
 
-    def tool_touches_sash(self, sim: UR5eSim) -> bool:
-        """Whether any tool geom (gripper, pads) touches the sash, its edge or its handle now."""
+    def tool_contacts(self, sim: UR5eSim) -> tuple[bool, bool]:
+        """(touches the sash or its edge/handle/standoffs, touches the handle bar) for any tool geom, now."""
         d = sim.data
         n = d.ncon
         if n == 0:
-            return False
-        tool, sash = self._tool_gids, self._sash_gids
-        g1, g2 = d.contact.geom1[:n], d.contact.geom2[:n]
-        return any(
-            (int(a) in tool and int(b) in sash) or (int(b) in tool and int(a) in sash)
-            for a, b in zip(g1, g2, strict=True)
-        )
+            return False, False
+        tool, sash, handle = self._tool_gids, self._sash_gids, self._handle_gid
+        any_sash = on_handle = False
+        for a, b in zip(d.contact.geom1[:n].tolist(), d.contact.geom2[:n].tolist(), strict=True):
+            other = b if a in tool else a if b in tool else -1
+            if other in sash:
+                any_sash = True
+                on_handle = on_handle or other == handle
+        return any_sash, on_handle
 
     # ------------------------------------------------------------------ geometry helpers (base frame)
     def window_angle(self, sim: UR5eSim) -> float:
@@ -352,6 +363,7 @@ class OpenWindowTask(Task):
             "ow2_success": float(self._ow1 and ang >= OW2_DEG),
             "phase": 2.0 if self._ow1 else 1.0,
             "ow1_time_s": self._ow1_time,
+            "handle_angle": math.degrees(self._handle_angle),
             "sash_contact_time_s": self._contact_ticks * 0.002,
         }
 

@@ -134,8 +134,9 @@ class PushButtonTask(Task):
         cap.add_geom(name="pb_cap", type=cyl, size=[CAP_RADIUS, CAP_HALF_H], pos=[0, 0, head_z],
                      rgba=[0.85, 0.08, 0.06, 1], mass=CAP_MASS, contype=1, conaffinity=1,
                      friction=[0.8, 0.005, 0.0001], solref=[0.005, 1])
-        cap.add_geom(name="pb_stem", type=cyl, size=[STEM_RADIUS, CAP_GAP / 2 + 0.002], pos=[0, 0, CAP_GAP / 2 - 0.002],
-                     rgba=[0.6, 0.05, 0.05, 1], mass=0.005, contype=0, conaffinity=0)
+        cap.add_geom(name="pb_stem", type=cyl, size=[STEM_RADIUS, CAP_GAP / 2 + 0.002],
+                     pos=[0, 0, CAP_GAP / 2 - 0.002], rgba=[0.6, 0.05, 0.05, 1], mass=0.005,
+                     contype=0, conaffinity=0)
         cap.add_site(name="pb_cap_top", pos=[0, 0, CAP_GAP + 2 * CAP_HALF_H], size=[0.002, 0.002, 0.002])
         spec.add_exclude(bodyname1="pb_cap", bodyname2="pb_housing")
         spec.add_exclude(bodyname1="pb_cap", bodyname2="world")
@@ -231,7 +232,7 @@ class PushButtonTask(Task):
         return float(sim.data.qpos[self._qadr])
 
     def withdraw_height(self) -> float:
-        """TCP height above the cap's rest top face at the last control tick (m; nan before the first tick)."""
+        """TCP height above the cap's rest top face at the last control tick (m; nan before any tick)."""
         return self._last_tcp_z - self.cap_top_rest_z
 
     def is_success(self) -> bool:
@@ -249,9 +250,9 @@ class PushButtonTask(Task):
         }
 
     def privileged_state(self) -> dict[str, Any]:
-        """Ground truth for scripted experts: housing pose and the cap body's current pose (pos (3,) m, quat (4,)
-        wxyz, base frame; the cap body frame is on the housing top at rest),
-        the cap's rest top height, the latch/hard-stop depths (m) and the pad-tip offset past the TCP (m).
+        """Ground truth for scripted experts: housing pose and the cap body's current pose (pos (3,) m,
+        quat (4,) wxyz, base frame; the cap body frame is on the housing top at rest), the cap's rest top
+        height, the latch/hard-stop depths (m) and the pad-tip offset past the TCP (m).
         The latch flag is deliberately not included: experts must detect the click from the force."""
         d = self._sim.data
         hpos = np.array([*self.button_xy, self.housing_top_z])

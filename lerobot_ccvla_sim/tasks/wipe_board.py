@@ -14,8 +14,10 @@ cleared (ink < 0.1) and no protective stop (the session adds the latter).
 
 Force-tracking error (DESIGN.md §4, the paper's metric): mean over in-contact 500 Hz samples of
 ``|F_z − 40| / 40 · 100 %``, with ``F_z`` the measured (sensor) wrench's z component. "In contact" = the
-ground-truth pad–board normal force exceeds 1 N; the first 0.5 s after each touch-down (the controller's
-feed-forward ramp-in) are excluded so that the metric measures tracking, not the approach.
+ground-truth pad–board normal force exceeds 1 N. Samples count once the press is established after a
+touch-down, i.e. from the first moment the measured force reaches 90 % of 40 N, so that the metric measures
+tracking rather than the approach; if an episode never reaches it (a policy that under-presses), every
+in-contact sample after the first 0.5 s counts instead, so under-pressing is never hidden.
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ WEAR_K = 0.6 * (4 * PAD_HALF[0] * PAD_HALF[1]) / (DESIRED_FORCE_N * 2 * PAD_HALF
 SUCCESS_CLEARED = 0.9
 CONTACT_N = 1.0
 SETTLE_S = 0.5
+ESTABLISHED_FRACTION = 0.9
 
 
 class WipeBoardTask(Task):
@@ -129,11 +132,10 @@ class WipeBoardTask(Task):
 
     def _reset_metrics(self) -> None:
         self._tick = 0
-        self._err_sum = 0.0
-        self._err_n = 0
+        self._err = {"established": [0.0, 0, 0.0], "settled": [0.0, 0, 0.0]}  # [sum |e|/F, n, sum F_z]
         self._contact_since = None
+        self._established = False
         self._last_pad_xy = None
-        self._fz_sum = 0.0
 
     def pad_normal_force(self, sim: UR5eSim) -> float:
         """Ground-truth normal force between pad and board (N, >= 0)."""
@@ -154,12 +156,23 @@ class WipeBoardTask(Task):
         if fn > CONTACT_N:
             if self._contact_since is None:
                 self._contact_since = t
+            fz = wrench[2]
+            e = abs(fz - DESIRED_FORCE_N) / DESIRED_FORCE_N
+            if not self._established and fz >= ESTABLISHED_FRACTION * DESIRED_FORCE_N:
+                self._established = True
+            if self._established:
+                acc = self._err["established"]
+                acc[0] += e
+                acc[1] += 1
+                acc[2] += fz
             if t - self._contact_since >= SETTLE_S:
-                self._err_sum += abs(wrench[2] - DESIRED_FORCE_N) / DESIRED_FORCE_N
-                self._err_n += 1
-                self._fz_sum += wrench[2]
+                acc = self._err["settled"]
+                acc[0] += e
+                acc[1] += 1
+                acc[2] += fz
         else:
             self._contact_since = None
+            self._established = False
         if self._tick % WEAR_EVERY:
             return
         pad_xy = sim.data.geom_xpos[self._pad_gid][:2].copy()
@@ -186,17 +199,23 @@ class WipeBoardTask(Task):
     def is_success(self) -> bool:
         return self.cleared_fraction() >= SUCCESS_CLEARED
 
+    def _tracking_samples(self) -> list:
+        est = self._err["established"]
+        return est if est[1] else self._err["settled"]
+
     def force_tracking_error(self) -> float:
         """Force-tracking error in % (nan if the pad never settled in contact)."""
-        return 100.0 * self._err_sum / self._err_n if self._err_n else float("nan")
+        acc = self._tracking_samples()
+        return 100.0 * acc[0] / acc[1] if acc[1] else float("nan")
 
     def metrics(self) -> dict[str, float]:
+        acc = self._tracking_samples()
         return {
             "wiped_fraction": self.cleared_fraction(),
             "ink_removed": float(1.0 - np.mean(self.ink)),
             "force_tracking_error": self.force_tracking_error(),
-            "mean_contact_fz": self._fz_sum / self._err_n if self._err_n else float("nan"),
-            "contact_time_s": self._err_n * 0.002,
+            "mean_contact_fz": acc[2] / acc[1] if acc[1] else float("nan"),
+            "tracked_contact_s": acc[1] * 0.002,
         }
 
     def privileged_state(self) -> dict[str, Any]:
