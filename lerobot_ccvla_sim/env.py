@@ -5,9 +5,10 @@ Observations are exactly the dataset schema (DESIGN.md §4): ``pixels = {"front"
 ``step`` executes one 13-D action for ``1/fps`` s through VG-ACC at 500 Hz.
 
 Episode end: ``terminated`` on success or on a protective stop; ``truncated`` by the TimeLimit wrapper that
-``gym.make`` adds (``max_episode_steps``). ``info`` carries ``is_success``, ``protective_stop`` and, at the end of
-an episode, ``episode_metrics`` (a dict of floats). Since ``lerobot-eval`` keeps only rewards and success, the
-env also appends every finished episode's metrics as one JSON line to ``metrics_path`` (see :mod:`.metrics_log`).
+``gym.make`` adds (``max_episode_steps``). ``info`` carries ``is_success``, ``protective_stop`` and, at the end
+of an episode, ``episode_metrics`` (a dict of floats). Since ``lerobot-eval`` keeps only rewards and success, the
+env also appends every finished episode's metrics as one JSON line to ``metrics_path``
+(see :mod:`.metrics_log`).
 """
 
 from __future__ import annotations
@@ -25,9 +26,12 @@ from lerobot_ccvla_sim.session import SessionConfig, SimSession
 from lerobot_ccvla_sim.sim_core import SimConfig
 from lerobot_ccvla_sim.tasks import canonical_task_id, make_task
 
-ACTION_LOW = np.array([-1.0, -1.0, -0.5, -np.pi, -np.pi, -np.pi, 0.0, -150, -150, -150, -15, -15, -15], np.float32)
-ACTION_HIGH = np.array([1.0, 1.0, 1.5, np.pi, np.pi, np.pi, schema.GRIPPER_MAX_WIDTH, 150, 150, 150, 15, 15, 15],
-                       np.float32)
+ACTION_LOW = np.array(
+    [-1.0, -1.0, -0.5, -np.pi, -np.pi, -np.pi, 0.0, -150, -150, -150, -15, -15, -15], np.float32
+)
+ACTION_HIGH = np.array(
+    [1.0, 1.0, 1.5, np.pi, np.pi, np.pi, schema.GRIPPER_MAX_WIDTH, 150, 150, 150, 15, 15, 15], np.float32
+)
 
 
 class CCVLASimEnv(gym.Env):

@@ -1,4 +1,4 @@
-"""``--env.type=ccvla_sim``: the lerobot ``EnvConfig`` for the CC-VLA sim tasks (``--env.task=wb_base`` ...)."""
+"""``--env.type=ccvla_sim``: lerobot ``EnvConfig`` of the CC-VLA sim tasks (``--env.task=wb_base`` ...)."""
 
 from __future__ import annotations
 
@@ -26,7 +26,9 @@ class CCVLASimEnvConfig(EnvConfig):
     history_len: int = schema.DEFAULT_HISTORY_LEN  # wrench-history entries in observation.state
     controller_mode: str = "variable"  # VG-ACC mode: variable, fixed_low, fixed_high, position
     ft_noise_std: float = 0.0  # Gaussian F/T sensor noise (N; torques get a tenth, N·m)
-    metrics_path: str | None = None  # JSONL file for per-episode metrics (None: $CCVLA_METRICS_DIR or outputs/)
+    metrics_path: str | None = (
+        None  # JSONL file for per-episode metrics (None: $CCVLA_METRICS_DIR or outputs/)
+    )
     render_mode: str = "rgb_array"  # for lerobot-eval's videos
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
@@ -39,14 +41,18 @@ class CCVLASimEnvConfig(EnvConfig):
             raise ValueError(f"image_size must be >= 16 pixels, got {self.image_size}")
         if self.controller_mode not in ("variable", "fixed_low", "fixed_high", "position"):
             raise ValueError(
-                f"controller_mode must be variable, fixed_low, fixed_high or position; got {self.controller_mode!r}"
+                "controller_mode must be variable, fixed_low, fixed_high or position; "
+                f"got {self.controller_mode!r}"
             )
         n_state = len(schema.state_names(self.history_len))
         img = (self.image_size, self.image_size, 3)
         self.features = {
             ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(schema.ACTION_DIM,)),
             "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(n_state,)),
-            **{f"pixels/{cam}": PolicyFeature(type=FeatureType.VISUAL, shape=img) for cam in schema.CAMERA_NAMES},
+            **{
+                f"pixels/{cam}": PolicyFeature(type=FeatureType.VISUAL, shape=img)
+                for cam in schema.CAMERA_NAMES
+            },
         }
         self.features_map = {
             ACTION: ACTION,

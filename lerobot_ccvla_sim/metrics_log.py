@@ -45,9 +45,13 @@ def read_metrics(path: str | os.PathLike) -> list[dict]:
 
 def summarize(rows: list[dict]) -> dict[str, float]:
     """Mean of every numeric metric over rows (None/NaN entries skipped)."""
-    keys = sorted({k for r in rows for k, v in r.items() if isinstance(v, (int, float)) and k not in ("episode", "pid")})
+    keys = sorted(
+        {k for r in rows for k, v in r.items() if isinstance(v, (int, float)) and k not in ("episode", "pid")}
+    )
     out = {}
     for k in keys:
-        vals = [float(r[k]) for r in rows if isinstance(r.get(k), (int, float)) and not math.isnan(float(r[k]))]
+        vals = [
+            float(r[k]) for r in rows if isinstance(r.get(k), (int, float)) and not math.isnan(float(r[k]))
+        ]
         out[k] = sum(vals) / len(vals) if vals else float("nan")
     return out

@@ -89,7 +89,8 @@ class SimSession:
         a = np.asarray(action, dtype=float).reshape(-1)
         if a.shape != (schema.ACTION_DIM,):
             raise ValueError(
-                f"action must have {schema.ACTION_DIM} entries {schema.ACTION_NAMES}; got shape {np.shape(action)}"
+                f"action must have {schema.ACTION_DIM} entries {schema.ACTION_NAMES}; "
+                f"got shape {np.shape(action)}"
             )
         period = 1.0 / self.config.fps
         self.controller.set_chunk(a[None, :], self.sim.time, period)
@@ -145,7 +146,12 @@ class SimSession:
     def state_vector(self) -> np.ndarray:
         """(13 + 6h,) float32 ``observation.state`` in the order of :attr:`state_names`."""
         return np.concatenate(
-            [self.tcp_pose_vector(), [self.sim.gripper_width()], self.current_wrench(), self._history.reshape(-1)]
+            [
+                self.tcp_pose_vector(),
+                [self.sim.gripper_width()],
+                self.current_wrench(),
+                self._history.reshape(-1),
+            ]
         ).astype(np.float32)
 
     def wrench_history(self) -> np.ndarray:
@@ -199,7 +205,9 @@ class SimSession:
         return m
 
 
-def action_from_pose(pos: np.ndarray, quat: np.ndarray, gripper: float, wrench: np.ndarray | None = None) -> np.ndarray:
+def action_from_pose(
+    pos: np.ndarray, quat: np.ndarray, gripper: float, wrench: np.ndarray | None = None
+) -> np.ndarray:
     """Pack a base-frame pose (pos, wxyz quat), gripper width and desired wrench into a 13-D action."""
     w = np.zeros(6) if wrench is None else np.asarray(wrench, dtype=float)
     return np.concatenate([np.asarray(pos, dtype=float), quat_to_action_rotvec(quat), [gripper], w])

@@ -1,4 +1,4 @@
-"""The gym env that lerobot-eval runs: gymnasium's checker, determinism, the dataset schema, lerobot's env path."""
+"""The gym env that lerobot-eval runs: gymnasium's checker, determinism, dataset schema, lerobot's env path."""
 
 import json
 
@@ -43,7 +43,9 @@ def test_seeded_reset_is_deterministic_and_matches_schema(task, tmp_path):
         np.testing.assert_array_equal(runs[0][0], runs[1][0])
         np.testing.assert_array_equal(runs[0][1], runs[1][1])
         other, _ = env.reset(seed=124)
-        assert not np.array_equal(other["agent_pos"], runs[0][0][0]), "different seeds must give different scenes"
+        assert not np.array_equal(other["agent_pos"], runs[0][0][0]), (
+            "different seeds must give different scenes"
+        )
         # Observation keys, shapes and dtypes = the dataset schema.
         assert set(obs) == {"pixels", "agent_pos"}
         assert set(obs["pixels"]) == set(schema.CAMERA_NAMES)

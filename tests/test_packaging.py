@@ -50,8 +50,13 @@ def test_cli_parses_plugin_types_without_discover_flags():
     """The real CLI entry point accepts --policy.type=ccvla and --env.type=ccvla_sim (help exits 0)."""
     exe = Path(sys.executable).with_name("lerobot-eval")
     env = {**os.environ, "HF_HUB_OFFLINE": "1"}
-    proc = subprocess.run([str(exe), "--env.type=ccvla_sim", "--policy.type=ccvla", "--help"], capture_output=True,
-                          text=True, env=env, timeout=300)
+    proc = subprocess.run(
+        [str(exe), "--env.type=ccvla_sim", "--policy.type=ccvla", "--help"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "invalid choice" not in proc.stderr
     assert "--env.task" in proc.stdout

@@ -12,7 +12,9 @@ from lerobot_ccvla_sim.tasks.wipe_board import BOARD_TOP_Z
 
 
 def _session(task: str = "wb_base", **ctrl) -> SimSession:
-    return SimSession(make_task(task), SessionConfig(render=False, log_profiles=True, controller=VGACCConfig(**ctrl)))
+    return SimSession(
+        make_task(task), SessionConfig(render=False, log_profiles=True, controller=VGACCConfig(**ctrl))
+    )
 
 
 @pytest.fixture(scope="module")

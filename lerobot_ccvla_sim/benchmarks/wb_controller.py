@@ -4,8 +4,9 @@
 
 Table 1 — force-tracking error (%, DESIGN.md §4) for the same scripted expert trajectory executed by
 "no VG-ACC" (pure position tracking), fixed K_low = 400, fixed K_high = 2500 and variable K (the default
-``directional`` law and the paper's law as printed), with the desired contact pose on the demonstrated height and
-misplaced by ±5 mm / ±10 mm along the board normal (+ = above the board). Table 2 — the lateral path error (mm):
+``directional`` law and the paper's law as printed), with the desired contact pose on the demonstrated
+height and misplaced by ±5 mm / ±10 mm along the board normal (+ = above the board). Table 2 — the lateral
+path error (mm):
 mean in-contact distance in the board plane between the TCP and the commanded (un-compliant) target.
 Table 3 — cost of one VG-ACC step (trajectory layer + admittance + stiffness law + safety, no IK, no physics;
 median µs over a recorded wiping episode) and the full 500 Hz loop's real-time factor on one core without
@@ -21,7 +22,7 @@ from dataclasses import replace
 import numpy as np
 from tqdm import tqdm
 
-from lerobot_ccvla.control import VGACC, VGACCConfig
+from lerobot_ccvla.control import VGACC
 from lerobot_ccvla_sim.experts.base import run_episode
 from lerobot_ccvla_sim.experts.wipe import WipeExpert
 from lerobot_ccvla_sim.session import SessionConfig, SimSession
@@ -52,14 +53,23 @@ def lateral_path_error_mm(session: SimSession) -> float:
     return float(1e3 * np.mean(np.linalg.norm(tcp[mask, :2] - target[mask, :2], axis=1)))
 
 
-def run_cell(session: SimSession, ctrl_kwargs: dict, misplace_mm: float, seeds: list[int]) -> dict[str, float]:
+def run_cell(
+    session: SimSession, ctrl_kwargs: dict, misplace_mm: float, seeds: list[int]
+) -> dict[str, float]:
     session.controller = VGACC(replace(session.config.controller, **ctrl_kwargs))
     rows = []
     for seed in seeds:
         m = run_episode(session, WipeExpert(misplace_z=misplace_mm * 1e-3), np.random.default_rng(seed))
         m["lateral_error_mm"] = lateral_path_error_mm(session)
         rows.append(m)
-    keys = ("force_tracking_error", "lateral_error_mm", "wiped_fraction", "success", "protective_stop", "max_filtered_force")
+    keys = (
+        "force_tracking_error",
+        "lateral_error_mm",
+        "wiped_fraction",
+        "success",
+        "protective_stop",
+        "max_filtered_force",
+    )
     return {k: float(np.nanmean([r[k] for r in rows])) for k in keys}
 
 
@@ -155,12 +165,22 @@ def main(argv: list[str] | None = None) -> None:
         force.setdefault(name, {})[d] = r["force_tracking_error"]
         lateral.setdefault(name, {})[d] = r["lateral_error_mm"]
         extra.setdefault(name, {})[d] = (r["wiped_fraction"], r["success"], r["protective_stop"])
-    print(_table(f"Force-tracking error (%) on {args.task}, {len(seeds)} seeds per cell (desired pose misplaced "
-                 "along the board normal, + = above)", force, ".2f"))
+    print(
+        _table(
+            f"Force-tracking error (%) on {args.task}, {len(seeds)} seeds per cell (desired pose misplaced "
+            "along the board normal, + = above)",
+            force,
+            ".2f",
+        )
+    )
     print(_table("Lateral path error (mm, in contact)", lateral, ".2f"))
     print("\nWiped fraction / success rate / protective-stop rate")
     for name, cols in extra.items():
-        print(f"| {name} | " + " | ".join(f"{w:.2f}/{s:.2f}/{p:.2f}" for (w, s, p) in (cols[d] for d in MISPLACE_MM)) + " |")
+        print(
+            f"| {name} | "
+            + " | ".join(f"{w:.2f}/{s:.2f}/{p:.2f}" for (w, s, p) in (cols[d] for d in MISPLACE_MM))
+            + " |"
+        )
     cost = controller_step_cost_us(session)
     print("\nVG-ACC step cost (trajectory + admittance + stiffness + safety; median µs)")
     for name, us in cost.items():

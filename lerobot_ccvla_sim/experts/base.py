@@ -18,7 +18,7 @@ from lerobot_ccvla_sim.session import SimSession
 
 @dataclass
 class Waypoint:
-    """Reach ``pos``/``quat`` (base frame) with ``gripper`` (m) and desired wrench ``wrench`` after ``duration`` s."""
+    """Reach ``pos``/``quat`` (base frame), ``gripper`` (m) and desired ``wrench`` after ``duration`` s."""
 
     duration: float
     pos: np.ndarray
@@ -78,15 +78,22 @@ class WaypointExpert(Expert):
         s = s * s * s * (10 - 15 * s + 6 * s * s)
         pos = a.pos + s * (b.pos - a.pos)
         quat = slerp(a.quat, b.quat, s)
-        return action_from_pose(pos, quat, a.gripper + s * (b.gripper - a.gripper), a.wrench + s * (b.wrench - a.wrench))
+        return action_from_pose(
+            pos, quat, a.gripper + s * (b.gripper - a.gripper), a.wrench + s * (b.wrench - a.wrench)
+        )
 
     def act(self, session: SimSession) -> np.ndarray:
         self._t += 1.0 / session.config.fps
         return self.target_at(self._t)
 
 
-def run_episode(session: SimSession, expert: Expert, rng: np.random.Generator, max_steps: int | None = None,
-                observe: bool = False) -> dict[str, float]:
+def run_episode(
+    session: SimSession,
+    expert: Expert,
+    rng: np.random.Generator,
+    max_steps: int | None = None,
+    observe: bool = False,
+) -> dict[str, float]:
     """Reset the session and roll the expert out; returns the session's per-episode metrics."""
     session.reset(rng)
     expert.reset(session, rng)

@@ -2,7 +2,8 @@
 
 The pose targets follow the "demonstrated" contact height: the TCP height at which the eraser face sits
 ``PRESS_DEPTH`` below the board surface, i.e. where a 40 N press settles with this pad and servo compliance.
-The desired wrench carries the 40 N (``fz = +40``: the board pushes up on the tool). ``misplace_z`` shifts every
+The desired wrench carries the 40 N (``fz = +40``: the board pushes up on the tool). ``misplace_z`` shifts
+every
 contact target along the board normal (the benchmark's perception-error columns).
 """
 
@@ -53,7 +54,7 @@ class WipeExpert(WaypointExpert):
             jitter = noise * rng.uniform(-0.002, 0.002)
             wps.append(Waypoint((x1 - x0) / speed, np.array([x, y + jitter, z_contact]), quat, grip, f_press))
         last = wps[-1].pos
-        # Release and lift together: the feed-forward drops at once in the controller, the pad leaves the board.
+        # Release and lift together: the feed-forward drops at once, the pad leaves the board.
         wps.append(Waypoint(0.3, last + np.array([0, 0, 0.01]), quat, grip, zero))
         wps.append(Waypoint(1.0, last + np.array([0, 0, 0.05 - self.misplace_z]), quat, grip, zero))
         return wps

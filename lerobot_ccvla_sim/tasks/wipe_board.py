@@ -80,27 +80,64 @@ class WipeBoardTask(Task):
         top = self.board_top_z
         riser_h = (top - 2 * BOARD_HALF[2]) / 2
         riser = world.add_body(name="wb_riser", pos=[cx, cy, riser_h])
-        riser.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[BOARD_HALF[0] * 0.9, BOARD_HALF[1] * 0.9, riser_h],
-                       rgba=[0.35, 0.3, 0.25, 1], contype=0, conaffinity=0)
+        riser.add_geom(
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[BOARD_HALF[0] * 0.9, BOARD_HALF[1] * 0.9, riser_h],
+            rgba=[0.35, 0.3, 0.25, 1],
+            contype=0,
+            conaffinity=0,
+        )
         board = world.add_body(name="wb_board", pos=[cx, cy, top - BOARD_HALF[2]])
-        board.add_geom(name="wb_board", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(BOARD_HALF),
-                       rgba=[0.95, 0.95, 0.97, 1], friction=[0.3, 0.005, 0.0001], contype=1, conaffinity=3,
-                       solref=[0.005, 1])
+        board.add_geom(
+            name="wb_board",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=list(BOARD_HALF),
+            rgba=[0.95, 0.95, 0.97, 1],
+            friction=[0.3, 0.005, 0.0001],
+            contype=1,
+            conaffinity=3,
+            solref=[0.005, 1],
+        )
         self._ink_body_name = "wb_ink"
         ink = world.add_body(name=self._ink_body_name, pos=[cx, cy, top + 0.0004])
         for k, (x, y) in enumerate(self._cells_local):
-            ink.add_geom(name=f"wb_ink_{k}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[x, y, 0],
-                         size=[CELL / 2 * 0.98, CELL / 2 * 0.98, 0.0003], rgba=[0.1, 0.2, 0.8, 1],
-                         contype=0, conaffinity=0, group=1)
+            ink.add_geom(
+                name=f"wb_ink_{k}",
+                type=mujoco.mjtGeom.mjGEOM_BOX,
+                pos=[x, y, 0],
+                size=[CELL / 2 * 0.98, CELL / 2 * 0.98, 0.0003],
+                rgba=[0.1, 0.2, 0.8, 1],
+                contype=0,
+                conaffinity=0,
+                group=1,
+            )
         mount = spec.body("tool_mount")
         eraser = mount.add_body(name="wb_eraser", pos=[0, 0, 0])
-        eraser.add_geom(name="wb_eraser_handle", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(HANDLE_HALF),
-                        pos=[0, 0, -HANDLE_HALF[2] + PAD_GAP], rgba=[0.2, 0.2, 0.25, 1], mass=0.05,
-                        contype=0, conaffinity=0)
+        eraser.add_geom(
+            name="wb_eraser_handle",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=list(HANDLE_HALF),
+            pos=[0, 0, -HANDLE_HALF[2] + PAD_GAP],
+            rgba=[0.2, 0.2, 0.25, 1],
+            mass=0.05,
+            contype=0,
+            conaffinity=0,
+        )
         pad_z = PAD_GAP + PAD_HALF[2]
-        eraser.add_geom(name="wb_eraser_pad", type=mujoco.mjtGeom.mjGEOM_BOX, size=list(PAD_HALF),
-                        pos=[0, 0, pad_z], rgba=[0.9, 0.75, 0.3, 1], mass=0.05, contype=2, conaffinity=2,
-                        friction=[0.3, 0.005, 0.0001], solref=[0.05, 1], priority=1, condim=3)
+        eraser.add_geom(
+            name="wb_eraser_pad",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=list(PAD_HALF),
+            pos=[0, 0, pad_z],
+            rgba=[0.9, 0.75, 0.3, 1],
+            mass=0.05,
+            contype=2,
+            conaffinity=2,
+            friction=[0.3, 0.005, 0.0001],
+            solref=[0.05, 1],
+            priority=1,
+            condim=3,
+        )
         eraser.add_site(name="wb_pad_face", pos=[0, 0, PAD_GAP + 2 * PAD_HALF[2]], size=[0.002, 0.002, 0.002])
 
     def bind(self, sim: UR5eSim) -> None:
@@ -144,7 +181,9 @@ class WipeBoardTask(Task):
         for i in range(d.ncon):
             c = d.contact[i]
             g1, g2 = c.geom1, c.geom2
-            if (g1 == self._pad_gid and g2 == self._board_gid) or (g2 == self._pad_gid and g1 == self._board_gid):
+            if (g1 == self._pad_gid and g2 == self._board_gid) or (
+                g2 == self._pad_gid and g1 == self._board_gid
+            ):
                 mujoco.mj_contactForce(m, d, i, self._cforce)
                 total += self._cforce[0]
         return total

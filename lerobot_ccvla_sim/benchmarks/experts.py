@@ -1,0 +1,81 @@
+"""Scripted-expert success rates, mean per-episode metrics and the sim real-time factor per task condition.
+
+    python -m lerobot_ccvla_sim.benchmarks.experts [--episodes 50] [--tasks pb_base,wb_base]
+
+Each condition runs ``--episodes`` seeded episodes (seeds 0..n-1) of its scripted expert through VG-ACC in the
+default ("variable") controller mode, without rendering. OW reports its two phases (OW-1 pull, OW-2 push)
+as separate rows. The real-time factor is simulated seconds per wall second on one core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import numpy as np
+from tqdm import tqdm
+
+from lerobot_ccvla_sim.experts import make_expert, run_episode
+from lerobot_ccvla_sim.session import SessionConfig, SimSession
+from lerobot_ccvla_sim.tasks import available_tasks, make_task
+
+SHOWN = (
+    "peak_force",
+    "max_filtered_force",
+    "force_tracking_error",
+    "wiped_fraction",
+    "insertion_depth",
+    "window_angle",
+    "latched",
+    "episode_steps",
+)
+
+
+def evaluate(task_id: str, episodes: int) -> tuple[list[dict], float]:
+    session = SimSession(make_task(task_id), SessionConfig(render=False))
+    rows, sim_s, wall = [], 0.0, 0.0
+    try:
+        for seed in tqdm(range(episodes), desc=task_id, leave=False):
+            t0 = time.perf_counter()
+            m = run_episode(session, make_expert(task_id), np.random.default_rng(seed))
+            wall += time.perf_counter() - t0
+            sim_s += m["episode_steps"] / session.config.fps
+            rows.append(m)
+    finally:
+        session.close()
+    return rows, sim_s / wall
+
+
+def _mean(rows: list[dict], key: str) -> float:
+    vals = [r[key] for r in rows if key in r and not math.isnan(r[key])]
+    return float(np.mean(vals)) if vals else float("nan")
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--episodes", type=int, default=50)
+    ap.add_argument("--tasks", default=",".join(available_tasks()))
+    args = ap.parse_args(argv)
+    table = []
+    for task_id in args.tasks.split(","):
+        rows, rtf = evaluate(task_id, args.episodes)
+        stops = _mean(rows, "protective_stop")
+        if task_id.startswith("ow"):
+            for phase in ("ow1_success", "ow2_success"):
+                ok = [r[phase] * (1.0 - r["protective_stop"]) for r in rows]
+                table.append(
+                    (f"{task_id} ({phase[:3].upper()}-{phase[2]})", float(np.mean(ok)), stops, rows, rtf)
+                )
+        else:
+            table.append((task_id, _mean(rows, "success"), stops, rows, rtf))
+    print(f"\nScripted experts, {args.episodes} seeded episodes per condition, VG-ACC variable mode")
+    print("| condition | success | protective stop | " + " | ".join(SHOWN) + " | RTF |")
+    print("|---|---|---|" + "---|" * len(SHOWN) + "---|")
+    for name, succ, stops, rows, rtf in table:
+        cells = " | ".join(f"{_mean(rows, k):.3g}" if any(k in r for r in rows) else "–" for k in SHOWN)
+        print(f"| {name} | {100 * succ:.0f} % | {100 * stops:.0f} % | {cells} | {rtf:.1f} |")
+
+
+if __name__ == "__main__":
+    main()
