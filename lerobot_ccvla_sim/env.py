@@ -4,10 +4,10 @@ Observations are exactly the dataset schema (DESIGN.md §4): ``pixels = {"front"
 ``agent_pos`` = ``observation.state`` (13 + 6h float32, names in :attr:`CCVLASimEnv.state_names`). One
 ``step`` executes one 13-D action for ``1/fps`` s through VG-ACC at 500 Hz.
 
-Episode end: ``terminated`` on success or on a protective stop; ``truncated`` by the TimeLimit wrapper that
-``gym.make`` adds (``max_episode_steps``). ``info`` carries ``is_success``, ``protective_stop`` and, at the end
-of an episode, ``episode_metrics`` (a dict of floats). Since ``lerobot-eval`` keeps only rewards and success, the
-env also appends every finished episode's metrics as one JSON line to ``metrics_path``
+Episode end: ``terminated`` on success or on a protective stop; ``truncated`` by the TimeLimit wrapper
+that ``gym.make`` adds (``max_episode_steps``). ``info`` carries ``is_success``, ``protective_stop`` and, at
+the end of an episode, ``episode_metrics`` (a dict of floats). Since ``lerobot-eval`` keeps only rewards and
+success, the env also appends every finished episode's metrics as one JSON line to ``metrics_path``
 (see :mod:`.metrics_log`).
 """
 

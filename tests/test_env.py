@@ -1,4 +1,4 @@
-"""The gym env that lerobot-eval runs: gymnasium's checker, determinism, dataset schema, lerobot's env path."""
+"""The gym env that lerobot-eval runs: gymnasium's checker, determinism, schema, lerobot's env path."""
 
 import json
 
