@@ -22,7 +22,7 @@ Phases (one action per policy step, 1/fps s):
    ``DROP_BLOCK`` (2 N) below ``M`` or the filtered fz falls ``DROP_NOW`` (5 N) below ``M``: at the latch the
    spring force collapses from ≈23 N to ≈2–4 N for ≈40 ms while the cap travels to its hard stop, and the
    slow ramp keeps the force after the hard stop (≈F_d) from masking that dip in the 0.1 s block mean.
-   Before the latch the measured force only rises (worst pre-latch dip below ``M`` over 70 seeded episodes:
+   Before the latch the measured force only rises (worst pre-latch dip below ``M`` over 120 seeded episodes:
    0.8 N). Without a click for ``PRESS_TIMEOUT`` (5 s) the expert withdraws anyway.
 4. ``release``: F_d drops to 0 and the pose target is the measured pose for 0.2–0.4 s (operator's dwell).
 5. ``withdraw``: min-jerk up to 5–7 cm above the cap (> the task's 3 cm success clearance); then hold.
