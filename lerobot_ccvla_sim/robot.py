@@ -34,9 +34,9 @@ At the start of a reset phase the robot loads a fresh randomised scene (seeded b
 and *holds* the task's start pose for the rest of the phase, whatever the teleop sends, so every episode
 starts at a settled start state; "auto" re-resets at the episode start only if the index differs (re-record,
 resume). Limits of "auto": it inspects lerobot 0.6.1's ``record_loop`` frame (``dataset``, ``fps``,
-``display_data``, ``start_episode_t``); if a future lerobot renames those, it finds no loop and behaves like outside
-lerobot-record (one scene) — use ``"clock"`` then. Replaying episode k needs ``--robot.episode_index=k``
-(same scene seed).
+``display_data``, ``start_episode_t``); if a future lerobot renames those, it finds no loop and behaves
+like outside lerobot-record (one scene) — use ``"clock"`` then. Replaying episode k needs
+``--robot.episode_index=k`` (same scene seed).
 
 Protective stop (75 N filtered): logged once per episode with the controller's reason; the robot holds its
 pose, observations stay valid, the stop clears at the next scene reset. ``--display_data=true`` also logs,

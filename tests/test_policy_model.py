@@ -190,6 +190,9 @@ def test_small_preset_runs_forward_on_meta():
     )
     with torch.device("meta"):
         model = CCVLAPytorch(cfg)
+        # meta tensors have no values: skip the encoders' NaN check and the MoE's data-dependent routing
+        model.force_history_encoder.check_finite = model.force_rt_mapper.check_finite = False
+        model.action_out_proj.enabled = False
         img = torch.zeros(1, 3, 224, 224)
         mask = torch.ones(1, dtype=torch.bool)
         tokens = torch.zeros(1, 8, dtype=torch.long)

@@ -69,6 +69,7 @@ def _quat(yaw: float, tilt: np.ndarray) -> np.ndarray:
 
 def _line(p0: Pose, p1: Pose) -> Callable[[float], Pose]:
     """Blend between two targets: straight line in position, SLERP in orientation, linear gripper/wrench."""
+
     def fn(s: float) -> Pose:
         return (
             p0[0] + s * (p1[0] - p0[0]),
