@@ -36,14 +36,6 @@ if TYPE_CHECKING:
 
 BACKENDS = ("scripted", "keyboard", "gamepad", "spacemouse")
 
-# task family → (module, class) of its scripted expert
-EXPERTS = {
-    "wb": ("lerobot_ccvla_sim.experts.wipe", "WipeExpert"),
-    "pb": ("lerobot_ccvla_sim.experts.push_button", "PushButtonExpert"),
-    "pi": ("lerobot_ccvla_sim.experts.insert_plug", "InsertPlugExpert"),
-    "ow": ("lerobot_ccvla_sim.experts.open_window", "OpenWindowExpert"),
-}
-
 
 class BackendUnavailable(RuntimeError):
     """An input backend cannot start: a package is missing or no device is connected."""
@@ -260,21 +252,17 @@ class SpaceMouseBackend(InputBackend):
 
 def make_expert(task_id: str, name: str | None = None) -> Expert:
     """The scripted expert of a task (``name``: an explicit ``module:Class`` overrides the family default)."""
-    if name:
-        module, _, cls = name.partition(":")
-    else:
-        family = task_id.split("_")[0]
-        if family not in EXPERTS:
-            raise BackendUnavailable(
-                f"no scripted expert known for task {task_id!r} (families: {sorted(EXPERTS)})"
-            )
-        module, cls = EXPERTS[family]
+    from lerobot_ccvla_sim import experts
+
     try:
-        return getattr(importlib.import_module(module), cls)()
-    except (ImportError, AttributeError) as e:
+        if name:
+            module, _, cls = name.partition(":")
+            return getattr(importlib.import_module(module), cls)()
+        return experts.make_expert(task_id)
+    except (ImportError, AttributeError, KeyError, ValueError) as e:
         raise BackendUnavailable(
-            f"the scripted expert {module}:{cls} for task {task_id!r} is not available yet ({e}); pass "
-            "--teleop.expert=module:Class or record another task"
+            f"no scripted expert available for task {task_id!r} ({e}); pass --teleop.expert=module:Class "
+            f"(families: {sorted(experts.EXPERT_CLASSES)})"
         ) from e
 
 

@@ -209,8 +209,9 @@ def test_seeded_reset_is_deterministic(sessions):
         s.reset(np.random.default_rng(seed))
         p = s.task.privileged_state()
         sim = s.sim
-        return np.concatenate([p["housing_pos"], p["cap_pos"], sim.arm_q(), [sim.gripper_width()],
-                               s.state_vector()])
+        return np.concatenate(
+            [p["housing_pos"], p["cap_pos"], sim.arm_q(), [sim.gripper_width()], s.state_vector()]
+        )
 
     a, b, c = snapshot(7), snapshot(7), snapshot(8)
     np.testing.assert_array_equal(a, b)

@@ -176,8 +176,12 @@ class InsertPlugExpert(Expert):
                 self._done = True
         # "failed": hold the last target without force
         out = session.last_output
-        self.log.append({
-            "phase": self.phase, "fz": fz, "z": float(pos[2]),
-            "stiffness": None if out is None else np.array(out.stiffness[:3]),
-        })
+        self.log.append(
+            {
+                "phase": self.phase,
+                "fz": fz,
+                "z": float(pos[2]),
+                "stiffness": None if out is None else np.array(out.stiffness[:3]),
+            }
+        )
         return action_from_pose(self._target, quat, self.grip, wrench)

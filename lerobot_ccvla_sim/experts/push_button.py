@@ -167,8 +167,15 @@ class PushButtonExpert(Expert):
             fz = min(self._force, F_SEAT + self._rate * tp)
         if fz >= ARM_FORCE and not self._armed:
             self._armed = True
-        self.press_log.append((self._step, float(session.wrench_history()[-1, 2]),
-                               float(session.current_wrench()[2]), self._fd_prev, fz))
+        self.press_log.append(
+            (
+                self._step,
+                float(session.wrench_history()[-1, 2]),
+                float(session.current_wrench()[2]),
+                self._fd_prev,
+                fz,
+            )
+        )
         self._fd_prev = fz
         return self._action(pos, self._quat, fz)
 

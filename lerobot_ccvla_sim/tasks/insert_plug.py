@@ -155,52 +155,126 @@ class InsertPlugTask(Task):
         cx, cy = SOCKET_CENTER_XY
         ped_h = (FACE_Z - HOLE_DEPTH - 0.004) / 2
         ped = world.add_body(name="pi_pedestal", pos=[cx, cy, ped_h])
-        ped.add_geom(name="pi_pedestal", type=box, size=[PANEL_HALF[0], PANEL_HALF[1], ped_h],
-                     rgba=[0.3, 0.32, 0.36, 1], contype=0, conaffinity=0)
+        ped.add_geom(
+            name="pi_pedestal",
+            type=box,
+            size=[PANEL_HALF[0], PANEL_HALF[1], ped_h],
+            rgba=[0.3, 0.32, 0.36, 1],
+            contype=0,
+            conaffinity=0,
+        )
         sock = world.add_body(name="pi_socket", pos=[cx, cy, FACE_Z])
         self._socket_body_name = "pi_socket"
-        solid = dict(contype=0, conaffinity=BIT_SOCKET, solref=list(RIGID_SOLREF), friction=list(FRICTION),
-                     condim=3)
+        solid = dict(
+            contype=0, conaffinity=BIT_SOCKET, solref=list(RIGID_SOLREF), friction=list(FRICTION), condim=3
+        )
         holes = hole_layout()
         self._face_names = []
         for k, (bx, by, hx, hy) in enumerate(face_boxes(INSERT_HALF, holes)):
             name = f"pi_face_{k}"
-            sock.add_geom(name=name, type=box, pos=[bx, by, -HOLE_DEPTH / 2], size=[hx, hy, HOLE_DEPTH / 2],
-                          rgba=[0.12, 0.12, 0.14, 1], **solid)
+            sock.add_geom(
+                name=name,
+                type=box,
+                pos=[bx, by, -HOLE_DEPTH / 2],
+                size=[hx, hy, HOLE_DEPTH / 2],
+                rgba=[0.12, 0.12, 0.14, 1],
+                **solid,
+            )
             self._face_names.append(name)
         for i, (hx, hy, h) in enumerate(holes):
-            sock.add_geom(name=f"pi_hole_floor_{i}", type=box, pos=[hx, hy, -HOLE_DEPTH - 0.001],
-                          size=[h, h, 0.001], rgba=[0.02, 0.02, 0.02, 1], contype=0, conaffinity=0)
+            sock.add_geom(
+                name=f"pi_hole_floor_{i}",
+                type=box,
+                pos=[hx, hy, -HOLE_DEPTH - 0.001],
+                size=[h, h, 0.001],
+                rgba=[0.02, 0.02, 0.02, 1],
+                contype=0,
+                conaffinity=0,
+            )
             sock.add_site(name=f"pi_hole_{i}_entrance", pos=[hx, hy, 0.0], size=[0.001] * 3, group=4)
             sock.add_site(name=f"pi_hole_{i}_rear", pos=[hx, hy, -HOLE_DEPTH], size=[0.001] * 3, group=4)
         # charging panel: a frame of four boxes around the insert, flush with the face
         px, py = PANEL_HALF
         ix, iy = INSERT_HALF
-        frame = [(0.0, (py + iy) / 2, px, (py - iy) / 2), (0.0, -(py + iy) / 2, px, (py - iy) / 2),
-                 ((px + ix) / 2, 0.0, (px - ix) / 2, iy), (-(px + ix) / 2, 0.0, (px - ix) / 2, iy)]
+        frame = [
+            (0.0, (py + iy) / 2, px, (py - iy) / 2),
+            (0.0, -(py + iy) / 2, px, (py - iy) / 2),
+            ((px + ix) / 2, 0.0, (px - ix) / 2, iy),
+            (-(px + ix) / 2, 0.0, (px - ix) / 2, iy),
+        ]
         for k, (bx, by, hx, hy) in enumerate(frame):
-            sock.add_geom(name=f"pi_panel_{k}", type=box, pos=[bx, by, -0.002], size=[hx, hy, 0.002],
-                          rgba=[0.85, 0.86, 0.88, 1], **solid)
-        sock.add_geom(name="pi_stop_plane", type=box, pos=[0, 0, -0.0005], size=[px, py, 0.0005],
-                      rgba=[0, 0, 0, 0], group=3, contype=0, conaffinity=BIT_STOP, solref=list(RIGID_SOLREF),
-                      friction=list(FRICTION))
+            sock.add_geom(
+                name=f"pi_panel_{k}",
+                type=box,
+                pos=[bx, by, -0.002],
+                size=[hx, hy, 0.002],
+                rgba=[0.85, 0.86, 0.88, 1],
+                **solid,
+            )
+        sock.add_geom(
+            name="pi_stop_plane",
+            type=box,
+            pos=[0, 0, -0.0005],
+            size=[px, py, 0.0005],
+            rgba=[0, 0, 0, 0],
+            group=3,
+            contype=0,
+            conaffinity=BIT_STOP,
+            solref=list(RIGID_SOLREF),
+            friction=list(FRICTION),
+        )
 
         plug = spec.body("tool_mount").add_body(name="pi_plug", pos=[0, 0, 0])
-        plug.add_geom(name="pi_plug_handle", type=box, size=list(HANDLE_HALF), rgba=[0.92, 0.55, 0.1, 1],
-                      pos=[0, 0, 0.017 - HANDLE_HALF[2]], mass=0.05, contype=0, conaffinity=0)
-        plug.add_geom(name="pi_plug_head", type=box, size=list(HEAD_HALF), rgba=[0.95, 0.6, 0.12, 1],
-                      pos=[0, 0, HEAD_BOTTOM - HEAD_HALF[2]], mass=0.05, contype=0, conaffinity=0)
+        plug.add_geom(
+            name="pi_plug_handle",
+            type=box,
+            size=list(HANDLE_HALF),
+            rgba=[0.92, 0.55, 0.1, 1],
+            pos=[0, 0, 0.017 - HANDLE_HALF[2]],
+            mass=0.05,
+            contype=0,
+            conaffinity=0,
+        )
+        plug.add_geom(
+            name="pi_plug_head",
+            type=box,
+            size=list(HEAD_HALF),
+            rgba=[0.95, 0.6, 0.12, 1],
+            pos=[0, 0, HEAD_BOTTOM - HEAD_HALF[2]],
+            mass=0.05,
+            contype=0,
+            conaffinity=0,
+        )
         for k, (sx, sy) in enumerate([(1, 1), (1, -1), (-1, 1), (-1, -1)]):
             x, y = sx * (HEAD_HALF[0] - 0.004), sy * (HEAD_HALF[1] - 0.004)
-            plug.add_geom(name=f"pi_plug_stop_{k}", type=sphere, size=[STOP_R, 0, 0], group=3, mass=0.001,
-                          pos=[x, y, HEAD_BOTTOM - STOP_R],
-                          contype=BIT_STOP, conaffinity=0, solref=list(STOP_SOLREF), friction=list(FRICTION),
-                          priority=1)
+            plug.add_geom(
+                name=f"pi_plug_stop_{k}",
+                type=sphere,
+                size=[STOP_R, 0, 0],
+                group=3,
+                mass=0.001,
+                pos=[x, y, HEAD_BOTTOM - STOP_R],
+                contype=BIT_STOP,
+                conaffinity=0,
+                solref=list(STOP_SOLREF),
+                friction=list(FRICTION),
+                priority=1,
+            )
         for i, (x, y, r) in enumerate(PINS):
-            plug.add_geom(name=f"pi_pin_{i}", type=capsule, size=[r, 0, 0], mass=0.005,
-                          fromto=[x, y, HEAD_BOTTOM - 0.003, x, y, TIP_OFFSET - r], rgba=[0.8, 0.7, 0.35, 1],
-                          contype=BIT_PIN, conaffinity=1, solref=list(RIGID_SOLREF), friction=list(FRICTION),
-                          condim=3, priority=1)
+            plug.add_geom(
+                name=f"pi_pin_{i}",
+                type=capsule,
+                size=[r, 0, 0],
+                mass=0.005,
+                fromto=[x, y, HEAD_BOTTOM - 0.003, x, y, TIP_OFFSET - r],
+                rgba=[0.8, 0.7, 0.35, 1],
+                contype=BIT_PIN,
+                conaffinity=1,
+                solref=list(RIGID_SOLREF),
+                friction=list(FRICTION),
+                condim=3,
+                priority=1,
+            )
             plug.add_site(name=f"pi_pin_{i}_tip", pos=[x, y, TIP_OFFSET], size=[0.001] * 3, group=4)
 
     def bind(self, sim: UR5eSim) -> None:

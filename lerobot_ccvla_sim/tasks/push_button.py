@@ -118,25 +118,71 @@ class PushButtonTask(Task):
         housing = spec.worldbody.add_body(name="pb_housing", pos=[cx, cy, top])
         stand_h = (top - 2 * HOUSING_HALF[2]) / 2
         if stand_h > 1e-4:
-            housing.add_geom(name="pb_stand", type=box, size=[*STAND_HALF_XY, stand_h],
-                             pos=[0, 0, -2 * HOUSING_HALF[2] - stand_h], rgba=[0.45, 0.46, 0.5, 1],
-                             contype=1, conaffinity=1, solref=[0.005, 1])
-        housing.add_geom(name="pb_housing", type=box, size=list(HOUSING_HALF), pos=[0, 0, -HOUSING_HALF[2]],
-                         rgba=[0.95, 0.8, 0.1, 1], contype=1, conaffinity=1, solref=[0.005, 1])
-        housing.add_geom(name="pb_collar", type=cyl, size=[STEM_RADIUS + 0.006, 0.001], pos=[0, 0, 0.001],
-                         rgba=[0.2, 0.2, 0.2, 1], contype=0, conaffinity=0)
+            housing.add_geom(
+                name="pb_stand",
+                type=box,
+                size=[*STAND_HALF_XY, stand_h],
+                pos=[0, 0, -2 * HOUSING_HALF[2] - stand_h],
+                rgba=[0.45, 0.46, 0.5, 1],
+                contype=1,
+                conaffinity=1,
+                solref=[0.005, 1],
+            )
+        housing.add_geom(
+            name="pb_housing",
+            type=box,
+            size=list(HOUSING_HALF),
+            pos=[0, 0, -HOUSING_HALF[2]],
+            rgba=[0.95, 0.8, 0.1, 1],
+            contype=1,
+            conaffinity=1,
+            solref=[0.005, 1],
+        )
+        housing.add_geom(
+            name="pb_collar",
+            type=cyl,
+            size=[STEM_RADIUS + 0.006, 0.001],
+            pos=[0, 0, 0.001],
+            rgba=[0.2, 0.2, 0.2, 1],
+            contype=0,
+            conaffinity=0,
+        )
         cap = housing.add_body(name="pb_cap", pos=[0, 0, 0], gravcomp=1)
-        cap.add_joint(name="pb_cap", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, 0, -1], range=[0.0, TRAVEL],
-                      limited=mujoco.mjtLimited.mjLIMITED_TRUE, stiffness=SPRING_K,
-                      springref=-PRELOAD_N / SPRING_K, damping=CAP_DAMPING, armature=CAP_ARMATURE,
-                      solref_limit=list(LIMIT_SOLREF))
+        cap.add_joint(
+            name="pb_cap",
+            type=mujoco.mjtJoint.mjJNT_SLIDE,
+            axis=[0, 0, -1],
+            range=[0.0, TRAVEL],
+            limited=mujoco.mjtLimited.mjLIMITED_TRUE,
+            stiffness=SPRING_K,
+            springref=-PRELOAD_N / SPRING_K,
+            damping=CAP_DAMPING,
+            armature=CAP_ARMATURE,
+            solref_limit=list(LIMIT_SOLREF),
+        )
         head_z = CAP_GAP + CAP_HALF_H
-        cap.add_geom(name="pb_cap", type=cyl, size=[CAP_RADIUS, CAP_HALF_H], pos=[0, 0, head_z],
-                     rgba=[0.85, 0.08, 0.06, 1], mass=CAP_MASS, contype=1, conaffinity=1,
-                     friction=[0.8, 0.005, 0.0001], solref=[0.005, 1])
-        cap.add_geom(name="pb_stem", type=cyl, size=[STEM_RADIUS, CAP_GAP / 2 + 0.002],
-                     pos=[0, 0, CAP_GAP / 2 - 0.002], rgba=[0.6, 0.05, 0.05, 1], mass=0.005,
-                     contype=0, conaffinity=0)
+        cap.add_geom(
+            name="pb_cap",
+            type=cyl,
+            size=[CAP_RADIUS, CAP_HALF_H],
+            pos=[0, 0, head_z],
+            rgba=[0.85, 0.08, 0.06, 1],
+            mass=CAP_MASS,
+            contype=1,
+            conaffinity=1,
+            friction=[0.8, 0.005, 0.0001],
+            solref=[0.005, 1],
+        )
+        cap.add_geom(
+            name="pb_stem",
+            type=cyl,
+            size=[STEM_RADIUS, CAP_GAP / 2 + 0.002],
+            pos=[0, 0, CAP_GAP / 2 - 0.002],
+            rgba=[0.6, 0.05, 0.05, 1],
+            mass=0.005,
+            contype=0,
+            conaffinity=0,
+        )
         cap.add_site(name="pb_cap_top", pos=[0, 0, CAP_GAP + 2 * CAP_HALF_H], size=[0.002, 0.002, 0.002])
         spec.add_exclude(bodyname1="pb_cap", bodyname2="pb_housing")
         spec.add_exclude(bodyname1="pb_cap", bodyname2="world")
