@@ -81,6 +81,8 @@ class CCVLASimEnv(gym.Env):
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
+        if self.session.steps and not self._episode_done:  # truncated by the TimeLimit wrapper: log it now
+            self._finish_episode()
         self.session.reset(self.np_random)
         self._episode_done = False
         self._last_obs = self.session.observation()
