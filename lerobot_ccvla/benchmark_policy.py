@@ -14,6 +14,7 @@ import argparse
 import os
 import statistics
 import time
+from collections.abc import Callable
 from typing import Any
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
@@ -76,41 +77,46 @@ def _batch(policy: CCVLAPolicy, b: int, with_actions: bool) -> dict[str, Any]:
     return batch
 
 
-def _median_ms(fn, repeats: int, warmup: int = 2) -> float:
+def _interleaved_medians_ms(fns: list[Callable[[], Any]], repeats: int, warmup: int = 3) -> list[float]:
+    """Median wall time of each function, calls interleaved so that load drift hits all alike."""
     for _ in range(warmup):
-        fn()
-    times = []
+        for fn in fns:
+            fn()
+    times: list[list[float]] = [[] for _ in fns]
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - t0) * 1e3)
-    return statistics.median(times)
+        for fn, ts in zip(fns, times, strict=True):
+            t0 = time.perf_counter()
+            fn()
+            ts.append((time.perf_counter() - t0) * 1e3)
+    return [statistics.median(ts) for ts in times]
 
 
-def _latency_ms(policy: CCVLAPolicy, repeats: int) -> float:
+def _inference_fn(policy: CCVLAPolicy) -> Callable[[], Any]:
     batch = _batch(policy, 1, with_actions=False)
     policy.eval()
-    return _median_ms(lambda: policy.predict_action_chunk(batch), repeats)
+    return lambda: policy.predict_action_chunk(batch)
 
 
-def _train_step_ms(policy: CCVLAPolicy, repeats: int, batch_size: int = 8) -> float:
+def _train_step_fn(policy: CCVLAPolicy, batch_size: int = 8) -> Callable[[], None]:
     batch = _batch(policy, batch_size, with_actions=True)
     opt = torch.optim.AdamW(policy.get_optim_params(), lr=1e-4)
-    policy.train()
 
     def step() -> None:
+        policy.train()
         loss, _ = policy.forward(batch)
         opt.zero_grad()
         loss.backward()
         opt.step()
 
-    return _median_ms(step, repeats)
+    return step
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=20, help="timed repetitions per measurement")
-    parser.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    parser.add_argument(
+        "--threads", type=int, default=1, help="torch CPU threads (1: stable on a shared CPU)"
+    )
     parser.add_argument("--chunk", type=int, default=40, help="chunk size of the tiny policies")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -131,11 +137,8 @@ def main(argv: list[str] | None = None) -> None:
         f"{cc.config.image_resolution[0]}, chunk {args.chunk}, "
         f"{cc.config.num_inference_steps} denoising steps =="
     )
-    lat_pi0, lat_cc = _latency_ms(pi0, args.repeats), _latency_ms(cc, args.repeats)
-    # second pass in the other order, so that a drift of the machine's load does not favour one model
-    lat_cc = min(lat_cc, _latency_ms(cc, args.repeats))
-    lat_pi0 = min(lat_pi0, _latency_ms(pi0, args.repeats))
-    step_pi0, step_cc = _train_step_ms(pi0, args.repeats), _train_step_ms(cc, args.repeats)
+    lat_pi0, lat_cc = _interleaved_medians_ms([_inference_fn(pi0), _inference_fn(cc)], args.repeats)
+    step_pi0, step_cc = _interleaved_medians_ms([_train_step_fn(pi0), _train_step_fn(cc)], args.repeats)
     print(f"{'metric':<38}{'pi0 ablation':>14}{'CC-VLA':>10}{'overhead':>10}")
     print(
         f"{'inference latency / chunk (median, B=1)':<38}{lat_pi0:>11.1f} ms{lat_cc:>7.1f} ms"

@@ -43,6 +43,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+import torch.nn.functional as F  # noqa: N812
 from lerobot.configs import PreTrainedConfig
 from lerobot.policies.common.vla_utils import pad_vector
 from lerobot.policies.pi0.modeling_pi0 import PI0Policy, PI0Pytorch
@@ -79,6 +80,53 @@ _HUB_KWARGS = (
     "revision",
 )
 _LOADING_CHECKPOINT: ContextVar[bool] = ContextVar("ccvla_loading_checkpoint", default=False)
+
+
+class FusionMoEResidualLinear(MoEResidualLinear):
+    """:class:`MoEResidualLinear` with a batched inference path.
+
+    Training (and anything unusual) uses the sparse parent path with its routing statistics. In eval
+    mode, the few small experts run as one batched matmul weighted by the same top-k gates (zero for
+    unselected experts): the same function up to float rounding, without the per-expert
+    gather/scatter that dominates the cost of a small model's 10 denoising steps. Keys are unchanged.
+    """
+
+    def _batched_ok(self) -> bool:
+        if getattr(self, "_batched_ok_cached", None) is None:
+            self._batched_ok_cached = all(
+                isinstance(e, nn.Sequential)
+                and len(e) == 3
+                and isinstance(e[0], nn.Linear)
+                and isinstance(e[2], nn.Linear)
+                for e in self.moe.experts
+            )
+        return self._batched_ok_cached
+
+    def forward(self, x: Tensor) -> Tensor:
+        ctx = self.router_context
+        if self.training or not self.enabled or ctx is None or x.ndim != 3 or not self._batched_ok():
+            return super().forward(x)
+        b, t, _ = x.shape
+        n, e = b * t, self.moe.num_experts
+        cache = getattr(self, "_eval_cache", None)
+        if cache is None or cache[0] is not ctx or cache[1] != (b, t):
+            # routing and weights are constant while the context is (one chunk's denoising steps)
+            full = ctx.unsqueeze(1).expand(-1, t, -1) if ctx.ndim == 2 else ctx
+            _, gates, idx = self.moe.route(full.reshape(n, -1).to(self.moe.router.weight.dtype))
+            dense = torch.zeros(n, e, device=x.device, dtype=gates.dtype).scatter_(1, idx, gates)
+            experts = self.moe.experts
+            w1 = torch.cat([ex[0].weight for ex in experts])  # (E·hidden, in): all first layers at once
+            b1 = torch.cat([ex[0].bias for ex in experts])
+            w2 = torch.cat([ex[2].weight for ex in experts], dim=1)  # (out, E·hidden)
+            b2 = torch.stack([ex[2].bias for ex in experts])  # (E, out)
+            cache = (ctx, (b, t), dense, w1, b1, w2, dense.to(b2.dtype) @ b2)
+            self._eval_cache = cache
+        _, _, dense, w1, b1, w2, bias_mix = cache
+        h = self.moe.experts[0][1](F.linear(x.reshape(n, -1), w1, b1)).reshape(n, e, -1)
+        # Σ_e g_e (W2_e h_e + b2_e) = W2_cat · (g ⊙ h) + Σ_e g_e b2_e
+        residual = F.linear((h * dense.unsqueeze(-1).to(h.dtype)).reshape(n, -1), w2) + bias_mix
+        self.aux = {}
+        return F.linear(x, self.weight, self.bias) + residual.reshape(b, t, -1).to(x.dtype)
 
 
 class CCVLAPytorch(PI0Pytorch):
@@ -129,7 +177,7 @@ class CCVLAPytorch(PI0Pytorch):
             nn.init.zeros_(self.force_fusion_proj.bias)
             self.router_vl_norm = nn.LayerNorm(spec.vlm.width)
             self.router_force_norm = nn.LayerNorm(force_dim)
-            self.action_out_proj = MoEResidualLinear.from_linear(
+            self.action_out_proj = FusionMoEResidualLinear.from_linear(
                 self.action_out_proj,
                 router_dim=spec.vlm.width + force_dim,
                 num_experts=config.moe_num_experts,
@@ -139,6 +187,7 @@ class CCVLAPytorch(PI0Pytorch):
             )
         self._force_feature: Tensor | None = None
         self._vl_pooled: Tensor | None = None
+        self._suffix_delta: Tensor | None = None
 
         if config.compile_model:
             torch.set_float32_matmul_precision("high")
@@ -172,9 +221,9 @@ class CCVLAPytorch(PI0Pytorch):
         try:
             yield
         finally:
-            self._force_feature = None
-            self._vl_pooled = None
+            self._force_feature = self._vl_pooled = self._suffix_delta = None
             self.action_out_proj.set_router_context(None)
+            self.action_out_proj._eval_cache = None
 
     def embed_prefix(self, images, img_masks, lang_tokens, lang_masks) -> tuple[Tensor, Tensor, Tensor]:
         """pi0's prefix; also stashes the mask-weighted mean of the prefix embeddings ``(B, W_vlm)``."""
@@ -193,11 +242,15 @@ class CCVLAPytorch(PI0Pytorch):
             raise RuntimeError(
                 "ccvla force modules need CCVLAPytorch.force_context (call through CCVLAPolicy)"
             )
-        force = self._force_feature
-        delta = self.force_fusion_proj(force).to(embs.dtype)  # (B, W_expert); exactly 0 at init
+        delta = self._suffix_delta
+        if delta is None:  # once per call: constant over the denoising steps of a chunk
+            force = self._force_feature
+            delta = self.force_fusion_proj(force).to(embs.dtype)  # (B, W_expert); exactly 0 at init
+            ctx = torch.cat([self.router_vl_norm(self._vl_pooled), self.router_force_norm(force)], dim=-1)
+            self.action_out_proj.set_router_context(ctx)
+            if not self.training:
+                self._suffix_delta = delta
         embs = torch.cat([embs[:, :1] + delta[:, None], embs[:, 1:]], dim=1)
-        ctx = torch.cat([self.router_vl_norm(self._vl_pooled), self.router_force_norm(force)], dim=-1)
-        self.action_out_proj.set_router_context(ctx)
         return embs, pad_masks, att_masks, adarms_cond
 
 
@@ -394,7 +447,8 @@ class CCVLAPolicy(PI0Policy):
 
         ``kwargs`` go to pi0's ``sample_actions`` (e.g. ``noise`` ``(B, chunk, max_action_dim)``).
         """
-        self.eval()
+        if self.training:  # eval before encoding the force inputs (pi0's method calls eval() again)
+            self.eval()
         with self.model.force_context(*self._force_inputs(batch)):
             return super().predict_action_chunk(batch, **kwargs)
 

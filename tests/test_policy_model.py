@@ -11,7 +11,12 @@ import torch
 from policy_data import history_task, raw_batch, tiny_policy
 
 from lerobot_ccvla.configuration_ccvla import CCVLAConfig
-from lerobot_ccvla.modeling_ccvla import NEW_MODULE_PREFIXES, CCVLAPolicy, CCVLAPytorch
+from lerobot_ccvla.modeling_ccvla import (
+    NEW_MODULE_PREFIXES,
+    CCVLAPolicy,
+    CCVLAPytorch,
+    FusionMoEResidualLinear,
+)
 from lerobot_ccvla.moe import MoEResidualLinear
 from lerobot_ccvla.presets import count_parameters
 
@@ -242,3 +247,20 @@ def test_weight_loading_never_silently_random(tmp_path, data):
     assert loose.load_report.fresh_new_modules and loose.load_report.loaded > 0
     exact = CCVLAPolicy.from_pretrained(tmp_path / "s1")
     assert all(torch.equal(v, exact.state_dict()[k]) for k, v in stage1.state_dict().items())
+
+
+def test_batched_eval_moe_matches_sparse_path():
+    torch.manual_seed(0)
+    linear = torch.nn.Linear(16, 8)
+    layer = FusionMoEResidualLinear.from_linear(linear, router_dim=5, num_experts=4, top_k=2)
+    for expert in layer.moe.experts:  # leave the zero init behind
+        torch.nn.init.normal_(expert[-1].weight)
+    x, ctx = torch.randn(3, 7, 16), torch.randn(3, 5)
+    layer.set_router_context(ctx)
+    layer.train()
+    sparse = layer(x)
+    assert "expert_load" in layer.aux
+    layer.eval()
+    batched = layer(x)
+    torch.testing.assert_close(batched, sparse, rtol=1e-5, atol=1e-5)
+    assert not torch.allclose(sparse, linear(x))  # the residual is live
