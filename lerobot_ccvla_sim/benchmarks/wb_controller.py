@@ -108,6 +108,8 @@ def real_time_factor(session: SimSession, render_hz: float, sim_seconds: float =
     expert.reset(session, np.random.default_rng(1))
     steps = int(sim_seconds * session.config.fps)
     render_every = max(1, round(session.config.fps / render_hz)) if render_hz else 0
+    if render_every:
+        session.sim.render()  # GL context and renderer creation are a one-off cost, not per-frame
     t0 = time.perf_counter()
     for k in range(steps):
         session.apply_action(expert.act(session))

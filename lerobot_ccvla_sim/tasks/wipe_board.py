@@ -41,6 +41,7 @@ HANDLE_HALF = (0.012, 0.03, 0.02)
 PAD_GAP = 0.004  # m between the fingertips (TCP) and the pad's top face
 CELL = 0.01  # ink cell edge (m)
 INK_GRID = (12, 8)  # cells along x, along y
+VIS_BLOCK = 2  # wear cells per visual patch edge
 WEAR_EVERY = 5  # control ticks between wear updates (100 Hz)
 WEAR_K = 0.6 * (4 * PAD_HALF[0] * PAD_HALF[1]) / (DESIRED_FORCE_N * 2 * PAD_HALF[0])
 SUCCESS_CLEARED = 0.9
@@ -100,12 +101,21 @@ class WipeBoardTask(Task):
         )
         self._ink_body_name = "wb_ink"
         ink = world.add_body(name=self._ink_body_name, pos=[cx, cy, top + 0.0004])
-        for k, (x, y) in enumerate(self._cells_local):
+        # Rendering cost grows with the geom count (CPU GL), so one visual patch shows a VIS_BLOCK² block of
+        # wear cells (its alpha = the block's mean ink); the wear itself stays per 1 cm cell.
+        bx, by = INK_GRID[0] // VIS_BLOCK, INK_GRID[1] // VIS_BLOCK
+        half = VIS_BLOCK * CELL / 2
+        for k in range(bx * by):
+            i, j = divmod(k, by)
             ink.add_geom(
                 name=f"wb_ink_{k}",
                 type=mujoco.mjtGeom.mjGEOM_BOX,
-                pos=[x, y, 0],
-                size=[CELL / 2 * 0.98, CELL / 2 * 0.98, 0.0003],
+                pos=[
+                    (2 * i + 1) * half - INK_GRID[0] * CELL / 2,
+                    (2 * j + 1) * half - INK_GRID[1] * CELL / 2,
+                    0,
+                ],
+                size=[half * 0.98, half * 0.98, 0.0003],
                 rgba=[0.1, 0.2, 0.8, 1],
                 contype=0,
                 conaffinity=0,
@@ -148,7 +158,7 @@ class WipeBoardTask(Task):
         self._tcp_sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "tcp")
         self._ink_bid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, self._ink_body_name)
         first = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "wb_ink_0")
-        self._ink_gids = np.arange(first, first + len(self.ink))
+        self._ink_gids = np.arange(first, first + len(self.ink) // VIS_BLOCK**2)
         self._cforce = np.zeros(6)
         # Distance from the TCP to the pad's contact face along the tool axis (m), from the compiled model.
         d = mujoco.MjData(m)
@@ -229,7 +239,9 @@ class WipeBoardTask(Task):
         self._last_pad_xy = pad_xy
 
     def sync_visuals(self, sim: UR5eSim) -> None:
-        sim.model.geom_rgba[self._ink_gids, 3] = np.clip(self.ink, 0.0, 1.0)
+        gx, gy = INK_GRID[0] // VIS_BLOCK, INK_GRID[1] // VIS_BLOCK
+        blocks = self.ink.reshape(gx, VIS_BLOCK, gy, VIS_BLOCK).mean(axis=(1, 3))
+        sim.model.geom_rgba[self._ink_gids, 3] = np.clip(blocks.reshape(-1), 0.0, 1.0)
 
     # ------------------------------------------------------------------ outcome
     def cleared_fraction(self) -> float:
