@@ -64,9 +64,7 @@ def main(argv: list[str] | None = None) -> None:
         if task_id.startswith("ow"):
             for phase in ("ow1_success", "ow2_success"):
                 ok = [r[phase] * (1.0 - r["protective_stop"]) for r in rows]
-                table.append(
-                    (f"{task_id} ({phase[:3].upper()}-{phase[2]})", float(np.mean(ok)), stops, rows, rtf)
-                )
+                table.append((f"{task_id} (OW-{phase[2]})", float(np.mean(ok)), stops, rows, rtf))
         else:
             table.append((task_id, _mean(rows, "success"), stops, rows, rtf))
     print(f"\nScripted experts, {args.episodes} seeded episodes per condition, VG-ACC variable mode")
