@@ -107,26 +107,49 @@ class FusionMoEResidualLinear(MoEResidualLinear):
         if self.training or not self.enabled or ctx is None or x.ndim != 3 or not self._batched_ok():
             return super().forward(x)
         b, t, _ = x.shape
-        n, e = b * t, self.moe.num_experts
         cache = getattr(self, "_eval_cache", None)
         if cache is None or cache[0] is not ctx or cache[1] != (b, t):
-            # routing and weights are constant while the context is (one chunk's denoising steps)
-            full = ctx.unsqueeze(1).expand(-1, t, -1) if ctx.ndim == 2 else ctx
-            _, gates, idx = self.moe.route(full.reshape(n, -1).to(self.moe.router.weight.dtype))
-            dense = torch.zeros(n, e, device=x.device, dtype=gates.dtype).scatter_(1, idx, gates)
-            experts = self.moe.experts
-            w1 = torch.cat([ex[0].weight for ex in experts])  # (E·hidden, in): all first layers at once
-            b1 = torch.cat([ex[0].bias for ex in experts])
-            w2 = torch.cat([ex[2].weight for ex in experts], dim=1)  # (out, E·hidden)
-            b2 = torch.stack([ex[2].bias for ex in experts])  # (E, out)
-            cache = (ctx, (b, t), dense, w1, b1, w2, dense.to(b2.dtype) @ b2)
+            cache = self._build_eval_cache(ctx, b, t)
             self._eval_cache = cache
-        _, _, dense, w1, b1, w2, bias_mix = cache
+        self.aux = {}
+        if cache[2] == "per_sample":
+            # one routing per sample (the chunk's context): only the k selected experts, gate-scaled, as two
+            # batched matmuls per denoising step; the base linear stays separate so that a zero residual
+            # (stage II at initialisation) leaves the stage-I output bit-exact
+            _, _, _, w1, b1, w2, bias = cache
+            h = self.moe.experts[0][1](torch.baddbmm(b1, x, w1))  # (B, T, k·hidden)
+            return F.linear(x, self.weight, self.bias) + torch.baddbmm(bias, h, w2)
+        _, _, _, dense, w1, b1, w2, bias_mix = cache
+        n, e = b * t, self.moe.num_experts
         h = self.moe.experts[0][1](F.linear(x.reshape(n, -1), w1, b1)).reshape(n, e, -1)
         # Σ_e g_e (W2_e h_e + b2_e) = W2_cat · (g ⊙ h) + Σ_e g_e b2_e
         residual = F.linear((h * dense.unsqueeze(-1).to(h.dtype)).reshape(n, -1), w2) + bias_mix
-        self.aux = {}
         return F.linear(x, self.weight, self.bias) + residual.reshape(b, t, -1).to(x.dtype)
+
+    def _build_eval_cache(self, ctx: Tensor, b: int, t: int) -> tuple:
+        """Routing and expert weights, constant while the context is (one chunk's denoising steps)."""
+        experts = self.moe.experts
+        dtype = self.weight.dtype
+        if ctx.ndim == 2:
+            _, gates, idx = self.moe.route(ctx.to(self.moe.router.weight.dtype))  # (B, k)
+            w1_all = torch.stack([ex[0].weight for ex in experts])  # (E, hidden, in)
+            b1_all = torch.stack([ex[0].bias for ex in experts])  # (E, hidden)
+            w2_all = torch.stack([ex[2].weight for ex in experts])  # (E, out, hidden)
+            b2_all = torch.stack([ex[2].bias for ex in experts])  # (E, out)
+            g = gates.to(dtype)
+            w1 = w1_all[idx].flatten(1, 2).transpose(1, 2)  # (B, in, k·hidden)
+            b1 = b1_all[idx].flatten(1, 2)[:, None]  # (B, 1, k·hidden)
+            w2 = (w2_all[idx] * g[..., None, None]).permute(0, 1, 3, 2).flatten(1, 2)  # (B, k·hidden, out)
+            bias = (g[..., None] * b2_all[idx]).sum(1)  # (B, out)
+            return (ctx, (b, t), "per_sample", w1, b1, w2, bias[:, None])
+        n, e = b * t, self.moe.num_experts
+        _, gates, idx = self.moe.route(ctx.reshape(n, -1).to(self.moe.router.weight.dtype))
+        dense = torch.zeros(n, e, device=ctx.device, dtype=gates.dtype).scatter_(1, idx, gates)
+        w1 = torch.cat([ex[0].weight for ex in experts])  # (E·hidden, in): all first layers at once
+        b1 = torch.cat([ex[0].bias for ex in experts])
+        w2 = torch.cat([ex[2].weight for ex in experts], dim=1)  # (out, E·hidden)
+        b2 = torch.stack([ex[2].bias for ex in experts])  # (E, out)
+        return (ctx, (b, t), "per_token", dense, w1, b1, w2, dense.to(b2.dtype) @ b2)
 
 
 class CCVLAPytorch(PI0Pytorch):
@@ -250,7 +273,10 @@ class CCVLAPytorch(PI0Pytorch):
             self.action_out_proj.set_router_context(ctx)
             if not self.training:
                 self._suffix_delta = delta
-        embs = torch.cat([embs[:, :1] + delta[:, None], embs[:, 1:]], dim=1)
+        if torch.is_grad_enabled():
+            embs = torch.cat([embs[:, :1] + delta[:, None], embs[:, 1:]], dim=1)
+        else:  # inference, once per denoising step: pi0's freshly built suffix can be updated in place
+            embs[:, 0] += delta
         return embs, pad_masks, att_masks, adarms_cond
 
 
