@@ -124,3 +124,28 @@ def test_bad_action_shape_is_a_clear_error(tmp_path):
             env.unwrapped.step(np.zeros(7))
     finally:
         env.close()
+
+
+def test_async_vector_env_runs_the_plugin_in_worker_processes(tmp_path):
+    """lerobot-eval's default for batch_size > 1: AsyncVectorEnv (forkserver) workers re-import the plugin."""
+    from lerobot.envs.factory import make_env
+    from lerobot.envs.utils import preprocess_observation
+
+    from lerobot_ccvla_sim.env_config import CCVLASimEnvConfig
+
+    cfg = CCVLASimEnvConfig(task="pb_base", image_size=32, metrics_path=str(tmp_path / "m.jsonl"))
+    vec = make_env(cfg, n_envs=2, use_async_envs=True)["ccvla_sim"][0]
+    try:
+        assert type(vec).__name__ == "AsyncVectorEnv"
+        obs, info = vec.reset(seed=[0, 1])
+        assert obs["agent_pos"].shape == (2, 73)
+        assert not np.array_equal(obs["agent_pos"][0], obs["agent_pos"][1])  # two seeded scenes
+        hold = obs["agent_pos"][:, :13].copy()
+        hold[:, 7:] = 0.0  # keep the pose and gripper, no feed-forward wrench
+        obs, reward, terminated, truncated, info = vec.step(hold)
+        batch = preprocess_observation(obs)
+        assert batch["observation.images.front"].shape == (2, 3, 32, 32)
+        assert not terminated.any() and not info["is_success"].any()
+        assert list(vec.call("task_description"))[0].startswith("press")
+    finally:
+        vec.close()
