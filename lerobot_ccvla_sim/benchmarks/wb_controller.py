@@ -101,22 +101,28 @@ def controller_step_cost_us(session: SimSession, n_steps: int = 5000) -> dict[st
     return results
 
 
-def real_time_factor(session: SimSession, render_hz: float, sim_seconds: float = 6.0) -> float:
+def real_time_factor(
+    session: SimSession, render_hz: float, sim_seconds: float = 6.0, repeats: int = 3
+) -> float:
+    """Median over ``repeats`` wiping windows of sim seconds per wall second (one process, one core)."""
     session.controller = VGACC(session.config.controller)
-    session.reset(np.random.default_rng(1))
-    expert = WipeExpert()
-    expert.reset(session, np.random.default_rng(1))
-    steps = int(sim_seconds * session.config.fps)
     render_every = max(1, round(session.config.fps / render_hz)) if render_hz else 0
-    if render_every:
-        session.sim.render()  # GL context and renderer creation are a one-off cost, not per-frame
-    t0 = time.perf_counter()
-    for k in range(steps):
-        session.apply_action(expert.act(session))
-        if render_every and k % render_every == 0:
-            session.task.sync_visuals(session.sim)
-            session.sim.render()
-    return sim_seconds / (time.perf_counter() - t0)
+    rates = []
+    for rep in range(repeats):
+        session.reset(np.random.default_rng(rep))
+        expert = WipeExpert()
+        expert.reset(session, np.random.default_rng(rep))
+        if render_every:
+            session.sim.render()  # GL context and renderer creation are a one-off cost, not per-frame
+        steps = int(sim_seconds * session.config.fps)
+        t0 = time.perf_counter()
+        for k in range(steps):
+            session.apply_action(expert.act(session))
+            if render_every and k % render_every == 0:
+                session.task.sync_visuals(session.sim)
+                session.sim.render()
+        rates.append(sim_seconds / (time.perf_counter() - t0))
+    return float(np.median(rates))
 
 
 def plot_profiles(session: SimSession, path: str) -> None:
