@@ -12,3 +12,5 @@ _home = tempfile.mkdtemp(prefix="ccvla_test_hf_")
 os.environ.setdefault("HF_HOME", _home)
 os.environ.setdefault("HF_LEROBOT_HOME", os.path.join(_home, "lerobot"))
 os.environ.setdefault("HF_LEROBOT_CALIBRATION", os.path.join(_home, "lerobot", "calibration"))
+# Envs built without an explicit metrics_path must not write into the checkout.
+os.environ.setdefault("CCVLA_METRICS_DIR", os.path.join(_home, "ccvla_metrics"))
