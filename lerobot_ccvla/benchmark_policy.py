@@ -39,10 +39,10 @@ def _meta_counts(size: str) -> tuple[int, int, int]:
     return count_parameters(pi0), count_parameters(cc), new
 
 
-def _tiny_policy(variant: str, stage: int, chunk: int) -> CCVLAPolicy:
+def _tiny_policy(variant: str, stage: int, chunk: int, size: str = "tiny") -> CCVLAPolicy:
     cfg = CCVLAConfig(
         device="cpu",
-        model_size="tiny",
+        model_size=size,
         variant=variant,
         stage=stage,
         chunk_size=chunk,
@@ -118,6 +118,12 @@ def main(argv: list[str] | None = None) -> None:
         "--threads", type=int, default=1, help="torch CPU threads (1: stable on a shared CPU)"
     )
     parser.add_argument("--chunk", type=int, default=40, help="chunk size of the tiny policies")
+    parser.add_argument(
+        "--latency-size",
+        default=None,
+        choices=("small", "paper"),
+        help="also time one chunk at this size on the CPU (fp32; small ≈ 2×7.3 GB RAM, minutes)",
+    )
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
 
@@ -148,6 +154,18 @@ def main(argv: list[str] | None = None) -> None:
         f"{'train step (median, B=8, fwd+bwd+AdamW)':<38}{step_pi0:>11.1f} ms{step_cc:>7.1f} ms"
         f"{100 * (step_cc - step_pi0) / step_pi0:>9.1f}%"
     )
+    if args.latency_size:
+        big = [
+            _tiny_policy("pi0", 1, args.chunk, args.latency_size),
+            _tiny_policy("ccvla", 2, args.chunk, args.latency_size),
+        ]
+        lat_pi0, lat_cc = _interleaved_medians_ms(
+            [_inference_fn(p) for p in big], max(3, args.repeats // 5), warmup=1
+        )
+        print(
+            f"{'inference / chunk, ' + args.latency_size + ' (B=1)':<38}{lat_pi0:>11.0f} ms{lat_cc:>7.0f} ms"
+            f"{100 * (lat_cc - lat_pi0) / lat_pi0:>9.1f}%"
+        )
 
 
 if __name__ == "__main__":
