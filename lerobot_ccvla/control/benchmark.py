@@ -59,8 +59,28 @@ def timing_table(n: int = 2000, repeats: int = 7) -> list[tuple[str, tuple[float
             state["k"] = k + 1
             c.step((k % 450) * 0.002, wr[k & 255])
 
+        rows.append((f"VGACC.step ({mode}, worst case: limiter clipping)", _median_us(step, n, repeats)))
+
+    # The realistic case: one action streamed per 0.1 s (as the sim session does), time moving forward, a
+    # contact-like wrench (40 N ± 0.5 N); the rows above wrap time back every 0.9 s, so the reference limiter
+    # clips most of the time (a worst case).
+    wr_contact = rng.normal(0.0, 0.5, (256, 6))
+    wr_contact[:, 2] += 40.0
+    for mode in ("variable", "fixed_low"):
+        c = VGACC(VGACCConfig(mode=mode))
+        c.reset(0.0, [0.4, 0.1, 0.0], q0, 0.05)
+        state = {"k": 0}
+
+        def streamed(c=c, state=state):
+            k = state["k"]
+            state["k"] = k + 1
+            t = k * 0.002
+            if k % 50 == 0:
+                c.set_chunk(_chunk(t, 1), t, 0.1)
+            c.step(t + 0.002, wr_contact[k & 255])
+
         rows.append(
-            (f"VGACC.step ({mode}, ndarray wrench in, ControlOutput out)", _median_us(step, n, repeats))
+            (f"VGACC.step ({mode}, streamed actions, contact wrench)", _median_us(streamed, n, repeats))
         )
 
     c = VGACC(VGACCConfig(mode="variable"))
