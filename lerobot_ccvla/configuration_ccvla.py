@@ -94,6 +94,10 @@ class CCVLAConfig(PI0Config):
     state_clip_sigma: float = 10.0
     # Names of observation.state, filled from the dataset (split by name into proprio + history).
     state_feature_names: list[str] | None = None
+    # Policy rate (Hz) of the training data, filled from the dataset; lerobot-eval's env must match it.
+    dataset_fps: int | None = None
+    # Length (s) of one wrench-history block mean, filled from the dataset's ccvla metadata when recorded.
+    history_period_s: float | None = None
 
     # Tokenizer: a Hub name or "builtin:byt5" (file-free, offline). None = the size preset's default.
     tokenizer_name: str | None = None
@@ -217,6 +221,32 @@ class CCVLAConfig(PI0Config):
                 f"history_len={self.history_len}: pass --policy.history_len={found_h}"
             )
         schema.state_indices(names, self.history_len)
+
+    def rate_contract(self) -> dict[str, Any]:
+        """The rates this policy was trained at (None where the dataset did not record them)."""
+        return {
+            "fps": self.dataset_fps,
+            "history_len": self.history_len,
+            "history_period_s": self.history_period_s,
+        }
+
+    def set_dataset_rates(self, fps: int | None, info: dict[str, Any] | None) -> None:
+        """Record the dataset's fps and (if recorded) its history period; a clash with values already set
+        (e.g. ``--policy.history_period_s``) raises ``ValueError``."""
+        contract = dict((info or {}).get(schema.CONTRACT_INFO_KEY) or {})
+        data = {"fps": fps, "history_len": contract.get("history_len"),
+                "history_period_s": contract.get("history_period_s")}  # fmt: skip
+        bad = schema.contract_mismatch(self.rate_contract(), data)
+        if bad:
+            raise ValueError(
+                "the dataset's rates differ from the policy config: "
+                + ", ".join(f"{k}: dataset {data[k]} vs policy {self.rate_contract()[k]}" for k in bad)
+                + "; drop the --policy.* override or record the dataset at the policy's rates"
+            )
+        if fps is not None:
+            self.dataset_fps = int(fps)
+        if data["history_period_s"] is not None:
+            self.history_period_s = float(data["history_period_s"])
 
     def set_dataset_feature_metadata(self, features: dict[str, Any]) -> None:
         """Called by lerobot's ``make_policy``: record the state names that the processor splits by."""

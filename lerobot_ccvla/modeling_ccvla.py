@@ -317,6 +317,9 @@ class CCVLAPolicy(PI0Policy):
     def __init__(self, config: CCVLAConfig, **kwargs: Any) -> None:
         PreTrainedPolicy.__init__(self, config)
         config.validate_features()
+        meta = kwargs.get("dataset_meta")  # lerobot's make_policy passes the training dataset's metadata
+        if meta is not None:
+            config.set_dataset_rates(getattr(meta, "fps", None), getattr(meta, "info", None))
         self.config = config
         self.init_rtc_processor()
         self.model = CCVLAPytorch(config, rtc_processor=self.rtc_processor)

@@ -103,6 +103,33 @@ def state_indices(names: Sequence[str], history_len: int | None = None) -> tuple
     return proprio, hist
 
 
+CONTRACT_INFO_KEY = "ccvla"  # key of the rate/history contract in a dataset's meta/info.json
+
+
+def rate_contract(fps: int, history_len: int, history_period_s: float) -> dict[str, float | int]:
+    """The rates a dataset, a policy and an env must share: policy fps (Hz), wrench-history length h and the
+    length of one history block mean (s), plus the control rate (Hz). Written to ``info.json`` under
+    :data:`CONTRACT_INFO_KEY` by the recording robot and into the policy config at training."""
+    return {
+        "fps": int(fps),
+        "history_len": int(history_len),
+        "history_period_s": float(history_period_s),
+        "control_hz": CONTROL_HZ,
+    }
+
+
+def contract_mismatch(expected: dict, actual: dict) -> list[str]:
+    """Names of the contract entries present in both dicts that differ (floats compared to 1e-9)."""
+    bad = []
+    for key in ("fps", "history_len", "history_period_s"):
+        a, b = expected.get(key), actual.get(key)
+        if a is None or b is None:
+            continue
+        if abs(float(a) - float(b)) > 1e-9:
+            bad.append(key)
+    return bad
+
+
 def split_state(state: np.ndarray, names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
     """Split ``(..., D)`` state into ``(..., 13)`` proprio and ``(..., h, 6)`` history, by names."""
     state = np.asarray(state)

@@ -46,6 +46,7 @@ class CCVLASimEnv(gym.Env):
         image_size: int = 96,
         fps: int = schema.DEFAULT_FPS,
         history_len: int = schema.DEFAULT_HISTORY_LEN,
+        history_period_s: float = schema.DEFAULT_HISTORY_PERIOD_S,
         controller_mode: str = "variable",
         ft_noise_std: float = 0.0,
         metrics_path: str | None = None,
@@ -59,6 +60,7 @@ class CCVLASimEnv(gym.Env):
         cfg = SessionConfig(
             fps=fps,
             history_len=history_len,
+            history_period_s=history_period_s,
             sim=SimConfig(image_size=image_size, ft_noise_std=ft_noise_std),
             controller=VGACCConfig(mode=controller_mode),
         )

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
@@ -12,6 +14,32 @@ from lerobot_ccvla import schema
 
 GYM_NAMESPACE = "lerobot_ccvla_sim"
 TASK_IDS = ("pb_base", "pb_ood", "pi_base", "pi_pro", "ow_base", "wb_base", "wb_ood")
+
+
+def check_policy_rates(policy_path: str | None, env_contract: dict) -> None:
+    """Raise ``ValueError`` when the ccvla checkpoint at ``policy_path`` (a local folder with config.json) was
+    trained at another fps, history length or history period than ``env_contract``; other policies, Hub ids
+    and rates the dataset did not record are not checked."""
+    if not policy_path:
+        return
+    cfg_file = Path(policy_path) / "config.json"
+    if not cfg_file.is_file():
+        return
+    cfg = json.loads(cfg_file.read_text())
+    if cfg.get("type") != "ccvla":
+        return
+    trained = {"fps": cfg.get("dataset_fps"), "history_len": cfg.get("history_len"),
+               "history_period_s": cfg.get("history_period_s")}  # fmt: skip
+    bad = schema.contract_mismatch(trained, env_contract)
+    if bad:
+        flags = " ".join(f"--env.{k}={trained[k]}" for k in bad)
+        raise ValueError(
+            f"the policy at {policy_path} was trained at "
+            + ", ".join(f"{k}={trained[k]}" for k in bad)
+            + " but the env runs "
+            + ", ".join(f"{k}={env_contract[k]}" for k in bad)
+            + f"; evaluate with {flags}"
+        )
 
 
 @EnvConfig.register_subclass("ccvla_sim")
@@ -24,6 +52,7 @@ class CCVLASimEnvConfig(EnvConfig):
     episode_length: int | None = None  # max policy steps per episode (None: the task's default)
     image_size: int = 96  # square camera resolution (pixels) of observation.images.{front,wrist}
     history_len: int = schema.DEFAULT_HISTORY_LEN  # wrench-history entries in observation.state
+    history_period_s: float = schema.DEFAULT_HISTORY_PERIOD_S  # length of one wrench-history block mean (s)
     controller_mode: str = "variable"  # VG-ACC mode: variable, fixed_low, fixed_high, position
     ft_noise_std: float = 0.0  # Gaussian F/T sensor noise (N; torques get a tenth, N·m)
     metrics_path: str | None = (
@@ -44,6 +73,7 @@ class CCVLASimEnvConfig(EnvConfig):
                 "controller_mode must be variable, fixed_low, fixed_high or position; "
                 f"got {self.controller_mode!r}"
             )
+        self._check_policy_rates()
         n_state = len(schema.state_names(self.history_len))
         img = (self.image_size, self.image_size, 3)
         self.features = {
@@ -60,6 +90,21 @@ class CCVLASimEnvConfig(EnvConfig):
             **{f"pixels/{cam}": f"{OBS_IMAGES}.{cam}" for cam in schema.CAMERA_NAMES},
         }
 
+    def rate_contract(self) -> dict:
+        """fps, history length and history period of this env's observations."""
+        return schema.rate_contract(self.fps, self.history_len, self.history_period_s)
+
+    def _check_policy_rates(self) -> None:
+        """Under ``lerobot-eval --policy.path=<local ccvla checkpoint>``: fail now, with the fix, when the
+        checkpoint was trained at other rates than this env produces (lerobot never compares them)."""
+        try:
+            from lerobot.configs import parser
+
+            path = parser.get_path_arg("policy")
+        except Exception:  # not under a lerobot CLI
+            return
+        check_policy_rates(path, self.rate_contract())
+
     @property
     def package_name(self) -> str:
         return GYM_NAMESPACE
@@ -70,6 +115,7 @@ class CCVLASimEnvConfig(EnvConfig):
             "image_size": self.image_size,
             "fps": self.fps,
             "history_len": self.history_len,
+            "history_period_s": self.history_period_s,
             "controller_mode": self.controller_mode,
             "ft_noise_std": self.ft_noise_std,
             "metrics_path": self.metrics_path,

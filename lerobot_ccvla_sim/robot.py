@@ -242,7 +242,7 @@ class CCVLAUR5eSim(Robot):
 
     # ------------------------------------------------------------------ scenes and phases
     def episode_rng(self, index: int) -> np.random.Generator:
-        """The generator that draws episode ``index``'s scene (and seeds the scripted operator)."""
+        """Episode ``index``'s generator; the session splits it into scene, operator and sensor streams."""
         return np.random.default_rng([self.config.seed, int(index)])
 
     def reset_scene(self, index: int) -> None:
@@ -308,6 +308,28 @@ class CCVLAUR5eSim(Robot):
             )
         want = self.config.display_extras
         self._display = bool(loop.get("display_data")) if want is None else bool(want)
+        dataset = loop.get("dataset")
+        if dataset is not None:
+            self.write_rate_contract(dataset)
+
+    def rate_contract(self) -> dict:
+        """fps, history length and history period of this robot's observations (``schema.rate_contract``)."""
+        c = self.config
+        return schema.rate_contract(c.fps, c.history_len, c.history_period_s)
+
+    def write_rate_contract(self, dataset: Any) -> None:
+        """Store :meth:`rate_contract` in ``dataset.meta.info`` (saved to ``info.json`` with each episode).
+
+        Raises ``ValueError`` when a resumed dataset was recorded with other rates."""
+        info = dataset.meta.info
+        mine = self.rate_contract()
+        old = info.get(schema.CONTRACT_INFO_KEY)
+        if old and schema.contract_mismatch(old, mine):
+            raise ValueError(
+                f"ccvla_ur5e_sim: the dataset at {dataset.root} was recorded with {old}, this robot runs "
+                f"{mine}; pass the same --robot.fps/--robot.history_len/--robot.history_period_s"
+            )
+        info[schema.CONTRACT_INFO_KEY] = mine
 
     # ------------------------------------------------------------------ observation
     def get_observation(self) -> dict[str, Any]:

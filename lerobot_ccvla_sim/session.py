@@ -6,6 +6,15 @@ the same compliance law. Each :meth:`SimSession.apply_action` executes one 13-D 
 ``1/fps`` seconds of sim time: the trajectory layer interpolates from the current reference to the action,
 the admittance turns the measured wrench into a compliant reference, the servo IK tracks it.
 
+Time base: action k ends at exactly ``round((k+1)·500/fps)`` ticks after reset, so any integer fps keeps the
+sim clock within one 2 ms tick of the dataset's timestamps ``k/fps`` with no drift (30 fps alternates
+17/17/16-tick actions instead of 17 every time, which drifted by 2 %).
+
+Randomness: :meth:`SimSession.reset` spawns three independent child streams from the episode's generator
+(``Generator.spawn``, i.e. ``SeedSequence.spawn``): ``scene`` (the task's randomised layout), ``operator``
+(for scripted experts and the scripted teleop, :attr:`SimSession.operator_rng`) and ``sensor`` (the F/T
+noise, reseeded at every reset). The same seed reproduces all three; none is a function of another.
+
 Observation vector (``agent_pos`` / ``observation.state``, see :mod:`lerobot_ccvla.schema`): TCP pose
 (base frame, rotvec relative to tool-down), gripper width, the controller's filtered wrench, and the wrench
 history as block means of the 500 Hz measured wrench over each history period, oldest first.
@@ -57,19 +66,29 @@ class SimSession:
         self.controller = VGACC(self.config.controller)
         self.dt = self.sim.dt
         self._ticks_per_block = max(1, round(self.config.history_period_s / self.dt))
+        self._ticks_per_s = round(1.0 / self.dt)
         self.state_names = schema.state_names(self.config.history_len)
         self._history = np.zeros((self.config.history_len, 6))
         self._block_sum = np.zeros(6)
         self._block_n = 0
         self.last_output = None
+        self.operator_rng: np.random.Generator = np.random.default_rng(0)
         self.profiles: dict[str, list] = {}
         self._reset_stats()
 
     # ------------------------------------------------------------------ lifecycle
     def reset(self, rng: np.random.Generator) -> None:
-        """New randomised scene from ``rng``; arm at the task's start; controller and history cleared."""
-        start = self.task.reset(self.sim, rng)
-        self.sim.reset(q_arm=start.arm_q, gripper_width=start.gripper_width)
+        """New randomised scene from ``rng``; arm at the task's start; controller and history cleared.
+
+        ``rng`` is split into independent scene / operator / sensor streams (module docstring); the operator
+        stream is :attr:`operator_rng`."""
+        scene_rng, self.operator_rng, sensor_rng = spawn_streams(rng, 3)
+        start = self.task.reset(self.sim, scene_rng)
+        self.sim.reset(
+            q_arm=start.arm_q,
+            gripper_width=start.gripper_width,
+            seed=int(sensor_rng.integers(0, 2**63 - 1)),
+        )
         pos, quat = self.sim.tcp_pose()
         self.controller.reset(self.sim.time, pos, quat, self.sim.gripper_width())
         w = self.sim.wrench()
@@ -93,13 +112,17 @@ class SimSession:
                 f"got shape {np.shape(action)}"
             )
         period = 1.0 / self.config.fps
+        end_tick = round((self.steps + 1) * self._ticks_per_s / self.config.fps)  # exact time base
         self.controller.set_chunk(a[None, :], self.sim.time, period)
-        self.run_for(period)
+        self._run_ticks(max(1, end_tick - self._action_tick))
+        self._action_tick = end_tick
         self.steps += 1
 
     def run_for(self, duration: float) -> None:
         """Run the 500 Hz loop for ``duration`` seconds of sim time (whole ticks, by time, not by count)."""
-        n = max(1, round(duration / self.dt))
+        self._run_ticks(max(1, round(duration / self.dt)))
+
+    def _run_ticks(self, n: int) -> None:
         sim, ctrl, task = self.sim, self.controller, self.task
         hist_every = self._ticks_per_block
         log_every = max(1, round(0.01 / self.dt)) if self.config.log_profiles else 0
@@ -178,6 +201,7 @@ class SimSession:
     def _reset_stats(self) -> None:
         self.steps = 0
         self._tick = 0
+        self._action_tick = 0
         self.peak_force = 0.0
         self.max_filtered_force = 0.0
         self.profiles = {k: [] for k in ("t", "wrench", "wrench_d", "stiffness", "tcp", "ref", "target")}
@@ -203,6 +227,15 @@ class SimSession:
         }
         m.update(self.task.metrics())
         return m
+
+
+def spawn_streams(rng: np.random.Generator, n: int) -> list[np.random.Generator]:
+    """``n`` independent child generators of ``rng`` (``Generator.spawn``; generators without a seed sequence
+    fall back to children seeded from ``rng``'s own draws)."""
+    try:
+        return rng.spawn(n)
+    except (TypeError, ValueError, AttributeError):
+        return [np.random.default_rng(s) for s in rng.integers(0, 2**63 - 1, size=n)]
 
 
 def action_from_pose(

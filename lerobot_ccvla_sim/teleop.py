@@ -213,7 +213,7 @@ class CCVLASharedTeleop(Teleoperator):
         pos, quat = s.sim.tcp_pose()
         self.operator.reset(pos, quat)
         self.gripper = s.sim.gripper_width()
-        self.backend.reset(s, robot.episode_rng(robot.episode_index))
+        self.backend.reset(s, s.operator_rng)  # the scene's independent operator stream
         self._serial = robot.episode_serial
 
     @property

@@ -34,6 +34,24 @@ def test_rate_bound_formula():
     assert stiffness_rate_bound(k, w, z) == pytest.approx(2 * w * 30.0**3 / (30.0 + 2 * z * w))
 
 
+@pytest.mark.parametrize("mass", [0.5, 5.0, 12.0])
+@pytest.mark.parametrize("k", [100.0, 400.0, 2500.0])
+def test_rate_bound_scales_with_the_virtual_mass_like_the_dynamics(mass, k):
+    # M ẍ + 2ζ√(K M) ẋ + K x = 0 is the unit-mass system with K/M (same ζ) after dividing by M, and
+    # K̇ = M · d(K/M)/dt: the bound for mass M must be M × the unit-mass bound evaluated at K/M.
+    w, z = 10.0, 3.0
+    assert stiffness_rate_bound(k, w, z, mass) == pytest.approx(mass * stiffness_rate_bound(k / mass, w, z))
+    assert (stiffness_rate_bound(k, w, z, mass) < stiffness_rate_bound(k, w, z)) == (mass > 1.0)
+
+
+def test_rate_bound_uses_each_axis_mass():
+    law = _law("directional", mass=(1.0, 5.0, 20.0))
+    caps = [law.max_increase(400.0, axis) for axis in range(3)]
+    assert caps[0] > caps[1] > caps[2]
+    with pytest.raises(ValueError, match="mass"):
+        _law("directional", mass=(1.0, -5.0, 20.0))
+
+
 forces = st.lists(st.tuples(*(st.floats(-1e4, 1e4, allow_nan=False),) * 6), min_size=1, max_size=150)
 
 
@@ -46,7 +64,7 @@ def test_bounds_and_rate_bound_every_update(name, seq, beta, lam):
         k = list(law.update(row[:3], row[3:]))
         for kp, kn in zip(k_prev, k, strict=True):
             assert 400.0 <= kn <= 2500.0
-            assert kn - kp <= law.max_increase(kp) + 1e-9
+            assert kn - kp <= law.max_increase(kp, 0) + 1e-9
             assert math.isfinite(kn)
         k_prev = k
 

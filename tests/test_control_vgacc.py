@@ -7,7 +7,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lerobot_ccvla.control import VGACC, FeedForwardRamp, VGACCConfig, action_rotvec_to_quat
+from lerobot_ccvla.control import (
+    VGACC,
+    FeedForwardRamp,
+    VGACCConfig,
+    action_rotvec_to_quat,
+    stiffness_rate_bound,
+)
 
 Q0 = action_rotvec_to_quat([0.0, 0.0, 0.0])
 P0 = np.array([0.4, 0.1, 0.003])
@@ -102,6 +108,7 @@ def test_random_inputs_stay_bounded_and_consistent(mode, law, chunk, wrench_pool
     c.set_chunk(a, 0.0, chunk_dt)
     prev = None
     stopped = False
+    stop_pos, stop_quat, stop_n = P0, Q0, np.zeros(3)
     for k in range(300):
         w = np.array(wrench_pool[k % len(wrench_pool)]) * (0.02 if k < 150 else 1.0)
         out = c.step(k * cfg.dt, w)
@@ -115,22 +122,30 @@ def test_random_inputs_stay_bounded_and_consistent(mode, law, chunk, wrench_pool
             assert np.linalg.norm(out.pos - prev.pos) <= cfg.v_max * cfg.dt + 1e-12
             if not out.protective_stop and mode == "variable":
                 kp = prev.stiffness[:3]
-                bound = (
-                    cfg.stiffness_update_every
-                    * cfg.dt
-                    * 2
-                    * cfg.omega
-                    * kp**1.5
-                    / (np.sqrt(kp) + 2 * cfg.zeta * cfg.omega)
-                )
-                assert np.all(out.stiffness[:3] - kp <= bound + 1e-9)
+                bound = [
+                    c.law.update_dt * stiffness_rate_bound(kp[i], cfg.omega, cfg.zeta, cfg.mass[i])
+                    for i in range(3)
+                ]
+                assert np.all(out.stiffness[:3] - kp <= np.array(bound) + 1e-9)
         if mode != "position" and not out.protective_stop:
             M = np.array(cfg.mass + cfg.inertia)
             zeta = np.array([cfg.zeta] * 3 + [cfg.zeta_rot] * 3)
             floor = np.array([cfg.d_min] * 3 + [cfg.d_min_rot] * 3)
             np.testing.assert_allclose(out.damping, np.maximum(2 * zeta * np.sqrt(out.stiffness * M), floor))
         if stopped:
-            assert out.protective_stop and np.array_equal(out.pos, prev.pos) and not np.any(out.twist)
+            # after a trip the reference halts, then backs off along the trip's force direction only, at most
+            # stop_backoff_m and never faster than the back-off speed; F_d = 0 and the orientation is held
+            assert np.linalg.norm(out.twist[:3]) <= cfg.stop_backoff_speed + 1e-9
+            moved = out.pos - stop_pos
+            along = float(moved @ stop_n)
+            assert -1e-12 <= along <= cfg.stop_backoff_m + 1e-9
+            assert np.linalg.norm(moved - along * stop_n) <= 1e-9
+            assert not np.any(out.wrench_d)
+            np.testing.assert_allclose(out.quat, stop_quat, atol=1e-12)
+        if out.protective_stop and not stopped:
+            stop_pos, stop_quat = (P0, Q0) if prev is None else (prev.pos.copy(), prev.quat.copy())
+            f = out.filtered_wrench[:3]
+            stop_n = f / np.linalg.norm(f)
         stopped = stopped or out.protective_stop
         assert out.protective_stop == (np.linalg.norm(out.filtered_wrench[:3]) > cfg.stop_force or stopped)
         prev = out
@@ -224,12 +239,16 @@ def test_protective_stop_trips_on_filtered_force_and_latches():
     assert tripped_at is not None and "protective_stop" in out.fault
     assert np.linalg.norm(out.filtered_wrench[:3]) > 75.0
     assert c.set_chunk(_press_chunk(z=-0.2, n=5), k * 0.002, 0.1) is False  # ignored while stopped
+    normal = np.array([0.0, 60.0, 60.0]) / np.linalg.norm([0.0, 60.0, 60.0])
     for _ in range(300):
-        out = c.step(k * 0.002, np.zeros(6))  # force gone: still latched, holding the stop pose
+        out = c.step(k * 0.002, np.zeros(6))  # force gone: still latched, backing off along the normal
         k += 1
         assert out.protective_stop and c.protective_stop
-        np.testing.assert_array_equal(out.pos, tripped_at)
-        assert not np.any(out.twist) and not np.any(out.wrench_d)
+        assert not np.any(out.wrench_d)
+    moved = out.pos - tripped_at
+    assert np.linalg.norm(moved) == pytest.approx(c.config.stop_backoff_m, rel=1e-3)  # finished, holding
+    np.testing.assert_allclose(moved / np.linalg.norm(moved), normal, atol=1e-3)
+    assert not np.any(out.twist)
     c.reset(k * 0.002, out.pos, out.quat, 0.05)
     out = c.step(k * 0.002, np.zeros(6))
     assert not out.protective_stop and c.fault is None
@@ -285,7 +304,9 @@ def test_spring_environment_is_stable(mode, ke):
     hold = forces[-500:]
     assert np.all(np.isfinite(forces)) and forces.max() < 75.0 and not out.protective_stop
     assert hold.std() < 0.05 * max(hold.mean(), 1.0)  # settled, no oscillation
-    # static equilibrium of the law: K (z − z_d) = F_ext − F_d with F_ext = k_e·(−z)
-    k = out.stiffness[2]
-    assert hold.mean() == pytest.approx(40.0 * ke / (ke + k), rel=0.01)
+    if c.config.force_tracking_active:  # the force integral removes the spring's pull-back K·Δx
+        assert hold.mean() == pytest.approx(40.0, rel=0.01)
+    else:  # static equilibrium of the plain law: K (z − z_d) = F_ext − F_d with F_ext = k_e·(−z)
+        k = out.stiffness[2]
+        assert hold.mean() == pytest.approx(40.0 * ke / (ke + k), rel=0.01)
     assert math.isfinite(out.pos[2])

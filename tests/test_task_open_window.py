@@ -40,7 +40,7 @@ def _grasp(session: SimSession, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     session.reset(rng)
     expert = OpenWindowExpert(noise=False)
-    expert.reset(session, rng)
+    expert.reset(session, session.operator_rng)
     a = session.hold_action()
     for _ in range(120):
         if expert.segment == "pull":

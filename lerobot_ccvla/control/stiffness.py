@@ -8,8 +8,17 @@ returns the new stiffness (3 floats, N/m). All laws end with the same two guards
 * the paper's stiffness-rate bound ``K̇ < 2ω√K³ / (√K + 2ζω)`` (eq. 7, after Kronander & Billard 2016),
   applied as a clamp on the *increase* per update, evaluated at the previous K:
   ``K^k ≤ K^{k−1} + update_dt · rate_bound(K^{k−1})``. Decreasing stiffness is never limited (it only
-  removes energy from the virtual spring). As in the paper, the bound is written for unit mass (it uses
-  ``D = 2ζ√K``); ``ω`` (rad/s) is a parameter.
+  removes energy from the virtual spring). ``ω`` (rad/s) is a parameter.
+
+  *Mass.* The paper writes the bound for unit mass (``ẍ + 2ζ√K ẋ + K x = 0``). The admittance here has a
+  virtual mass M per axis and ``D = 2ζ√(K·M)``. Dividing ``M ẍ + 2ζ√(K M) ẋ + K x = 0`` by M gives the
+  unit-mass system with stiffness ``K' = K/M`` and the *same* ζ, so the unit-mass condition
+  ``K̇' < 2ω√K'³ / (√K' + 2ζω)`` holds for ``K' = K/M``; multiplying by M::
+
+      K̇ < M · r₁(K/M) = 2ω√K³ / (√K + 2ζω√M)
+
+  which is what :func:`stiffness_rate_bound` returns for ``mass=M`` (``mass=1`` is eq. 7 as printed). With
+  M = 5 kg the bound is ≈ 2× stricter than the unit-mass one at K = 400 N/m.
 
 Laws
 ----
@@ -57,10 +66,11 @@ __all__ = [
 STIFFNESS_LAWS = ("directional", "paper", "paper_ema")
 
 
-def stiffness_rate_bound(k: float, omega: float, zeta: float) -> float:
-    """Largest allowed stiffness rate K̇ (N/m/s) at stiffness ``k``: ``2ω√k³ / (√k + 2ζω)`` (paper eq. 7)."""
+def stiffness_rate_bound(k: float, omega: float, zeta: float, mass: float = 1.0) -> float:
+    """Largest allowed stiffness rate K̇ (N/m/s) at stiffness ``k`` (N/m) for virtual mass ``mass`` (kg):
+    ``2ω√k³ / (√k + 2ζω√M)`` (paper eq. 7 for M = 1; see the module docstring for the mass scaling)."""
     sk = math.sqrt(k)
-    return 2.0 * omega * sk * sk * sk / (sk + 2.0 * zeta * omega)
+    return 2.0 * omega * sk * sk * sk / (sk + 2.0 * zeta * omega * math.sqrt(mass))
 
 
 class _BoundedLaw:
@@ -75,6 +85,7 @@ class _BoundedLaw:
         zeta: float,
         k_init: float | None = None,
         n_axes: int = 3,
+        mass: float | tuple[float, ...] = 1.0,
     ) -> None:
         if not (0.0 < k_min <= k_max and math.isfinite(k_max)):
             raise ValueError(f"need 0 < k_min <= k_max < inf, got k_min={k_min}, k_max={k_max}")
@@ -89,6 +100,11 @@ class _BoundedLaw:
         self.zeta = float(zeta)
         self.k_init = k_init
         self.n_axes = n_axes
+        m = (float(mass),) * n_axes if isinstance(mass, int | float) else tuple(float(v) for v in mass)
+        if len(m) != n_axes or not all(math.isfinite(v) and v > 0.0 for v in m):
+            raise ValueError(f"mass must be a positive value or {n_axes} positive values (kg), got {mass!r}")
+        self.mass = m
+        self._zw = [2.0 * self.zeta * self.omega * math.sqrt(v) for v in m]  # 2ζω√M per axis
         self.k: list[float] = []
         self.reset()
 
@@ -99,17 +115,15 @@ class _BoundedLaw:
         k0 = self._default_init() if self.k_init is None else float(self.k_init)
         self.k = [k0] * self.n_axes
 
-    def max_increase(self, k: float) -> float:
-        """Largest allowed increase (N/m) in one update from stiffness ``k``."""
-        return self.update_dt * stiffness_rate_bound(k, self.omega, self.zeta)
+    def max_increase(self, k: float, axis: int = 0) -> float:
+        """Largest allowed increase (N/m) in one update from stiffness ``k`` on ``axis`` (its mass)."""
+        return self.update_dt * stiffness_rate_bound(k, self.omega, self.zeta, self.mass[axis])
 
-    def _guard(self, k_prev: float, k_new: float) -> float:
+    def _guard(self, k_prev: float, k_new: float, axis: int) -> float:
         lo, hi = self.k_min, self.k_max
         k_new = lo if k_new < lo else (hi if k_new > hi else k_new)
         sk = math.sqrt(k_prev)
-        k_cap = k_prev + self.update_dt * 2.0 * self.omega * sk * sk * sk / (
-            sk + 2.0 * self.zeta * self.omega
-        )
+        k_cap = k_prev + self.update_dt * 2.0 * self.omega * sk * sk * sk / (sk + self._zw[axis])
         return k_cap if k_new > k_cap else k_new
 
 
@@ -157,7 +171,7 @@ class PaperStiffnessLaw(_BoundedLaw):
             k_prev = self.k[i]
             k_ori = k_prev - self.lam * ae * s
             k_f = b * k_ori + (1.0 - b) * (self._k_ori_prev[i] if fir else k_prev)
-            self.k[i] = self._guard(k_prev, k_f)
+            self.k[i] = self._guard(k_prev, k_f, i)
             self._k_ori_prev[i] = k_ori
             self._abs_err_prev[i] = ae
         return self.k
@@ -253,7 +267,7 @@ class DirectionalStiffnessLaw(_BoundedLaw):
             k_prev = self.k[i]
             k_ori = k_prev - (self.lam * ae + self.alpha_min) * s
             k_f = self.beta * k_ori + (1.0 - self.beta) * k_prev
-            self.k[i] = self._guard(k_prev, k_f)
+            self.k[i] = self._guard(k_prev, k_f, i)
         return self.k
 
 

@@ -6,8 +6,34 @@ Per :meth:`VGACC.step` (all in the base frame, SI units):
 2. Trajectory layer: the chunk is sampled at ``t`` → target pose x_d, its velocity, gripper width, F_d.
 3. Feed-forward ramp on F_d (rises over ``ff_ramp_s``).
 4. Stiffness law every ``stiffness_update_every`` steps on the filtered force error F_ext − F_d.
-5. Admittance ``M ẍ + D ẋ + K (x − x_d) = F_ext − F_d`` with ``D = 2ζ√(K·M)`` → compliant reference.
-6. Velocity / acceleration limits on the reference.
+5. Force tracking along F_d (see below): a bounded integral φ of the force error along n = F_d/|F_d|.
+6. Admittance ``M ẍ + D ẋ + K (x − x_d) = F_ext − F_d + φ n`` with ``D = 2ζ√(K·M)`` → compliant reference.
+7. Velocity / acceleration limits on the reference.
+
+Force tracking (``force_tracking``). Without it the static force error at a misplaced contact target is the
+spring's pull-back K·Δx (Δx = pose error along the contact normal): 1 %/mm of the 40 N press at K_min. With
+it, along the demanded direction n::
+
+    φ̇ = k_i · n·(F_ext,filt − F_d)          only while n·F_ext,filt > ft_contact_force (in contact)
+    |φ| ≤ (nᵀ K n) · ft_max_excursion        (anti-windup: clamped, integration stops at the bound)
+    φ → 0 with time constant ft_leak_s once |F_d| < f_demand_off (release)
+
+Tangential drag. While pressing, the friction drag F_t (the measured force's part ⟂ n) would make the
+reference lag the path by F_t/K in the free directions. A bounded low-pass ψ of −F_t (rate
+``ft_drag_gain``, |ψ| ≤ ``ft_drag_mu``·|F_d|) is added to the admittance input, so the path error returns to
+zero while the contact force stays within a friction cone of the demand; it leaks away on release like φ.
+
+At steady state in contact φ = K·Δx exactly, so the force error is zero for any pose error up to
+``ft_max_excursion``, while the free directions keep the admittance's own stiffness (stiff under the
+directional law). The integral loop sees the environment through the stiff contact with unit static gain,
+so its time constant is 1/k_i (0.1 s at the default 10 s⁻¹), well below the ≈ 90 rad/s admittance–contact
+mode. Out of contact it is frozen (no wind-up during the approach).
+
+Protective stop response. On a trip the feed-forward drops to zero at once, the stiffness law and the force
+integral are frozen, the chunk is ignored, and the reference backs off along the contact normal (the
+direction of the filtered force at the trip) by ``stop_backoff_m`` at ``stop_backoff_speed`` through the
+reference limiter, then holds; the orientation and gripper are held. Latched until :meth:`VGACC.reset`;
+``fault`` carries the reason.
 
 The controller never touches a robot: the caller sends ``pos``/``quat`` (and ``twist`` as velocity feed-
 forward) to its servo (sim IK or UR servoj) and feeds back the measured wrench. No MuJoCo, no torch.
@@ -32,9 +58,10 @@ from .safety import FeedForwardRamp, ProtectiveStop, ReferenceLimiter, WrenchFil
 from .stiffness import STIFFNESS_LAWS, FixedStiffness, make_stiffness_law
 from .trajectory import INTERPOLATIONS, TrajectoryLayer
 
-__all__ = ["MODES", "VGACC", "ControlOutput", "VGACCConfig"]
+__all__ = ["FORCE_TRACKING", "MODES", "VGACC", "ControlOutput", "VGACCConfig"]
 
 MODES = ("variable", "fixed_low", "fixed_high", "position")
+FORCE_TRACKING = ("auto", "on", "off")
 
 
 @dataclass
@@ -90,6 +117,15 @@ class VGACCConfig:
     ff_ramp_torque_ref: float = 1.0  # same for torques (N·m)
     stop_force: float = 75.0  # protective stop: filtered |F| limit (N), latched until reset()
     stop_torque: float | None = None  # optional filtered |τ| limit (N·m)
+    stop_backoff_m: float = 0.01  # after a trip, back the reference off along the contact normal by this (m)
+    stop_backoff_speed: float = 0.05  # back-off speed (m/s)
+    force_tracking: str = "auto"  # integral force tracking along F_d: auto (variable+directional) | on | off
+    ft_gain: float = 10.0  # k_i of the force integral (1/s): its time constant is 1/k_i
+    ft_max_excursion: float = 0.08  # bound on the integral's pose correction φ/K along F_d (m)
+    ft_contact_force: float = 1.0  # integrate only while the measured force along F_d exceeds this (N)
+    ft_leak_s: float = 0.05  # decay time constant (s) of the integral after the demand is released
+    ft_drag_gain: float = 5.0  # 1/s: rate of the tangential drag compensation while pressing (0 = off)
+    ft_drag_mu: float = 0.5  # the drag compensation is bounded by this × |F_d| (a friction coefficient)
 
     def __post_init__(self) -> None:
         bad: list[str] = []
@@ -103,6 +139,10 @@ class VGACCConfig:
             need(isinstance(v, int | float) and math.isfinite(v) and v > 0, f"{name}={v!r} must be > 0")
 
         need(self.mode in MODES, f"mode={self.mode!r} must be one of {MODES}")
+        need(
+            self.force_tracking in FORCE_TRACKING,
+            f"force_tracking={self.force_tracking!r} must be one of {FORCE_TRACKING}",
+        )
         need(
             self.stiffness_law in STIFFNESS_LAWS,
             f"stiffness_law={self.stiffness_law!r} not in {STIFFNESS_LAWS}",
@@ -118,6 +158,7 @@ class VGACCConfig:
         for name in (
             "dt", "k_min", "k_max", "k_rot", "zeta", "zeta_rot", "omega", "beta", "wrench_lpf_hz",
             "v_max", "a_max", "w_max", "alpha_max", "ff_ramp_force_ref", "ff_ramp_torque_ref", "stop_force",
+            "stop_backoff_speed", "ft_max_excursion", "ft_leak_s",
         ):  # fmt: skip
             pos(name)
         if not bad:
@@ -134,7 +175,8 @@ class VGACCConfig:
             )
         for name in ("d_min", "d_min_rot", "lam", "alpha_min", "f_demand_off", "f_contact_off",
                      "t_contact_on",
-                     "t_release", "ff_ramp_s"):  # fmt: skip
+                     "t_release", "ff_ramp_s", "stop_backoff_m", "ft_gain", "ft_contact_force",
+                     "ft_drag_gain", "ft_drag_mu"):  # fmt: skip
             v = getattr(self, name)
             need(math.isfinite(v) and v >= 0, f"{name}={v!r} must be >= 0")
         need(
@@ -160,6 +202,16 @@ class VGACCConfig:
         self.mass = tuple(float(x) for x in self.mass)
         self.inertia = tuple(float(x) for x in self.inertia)
 
+    @property
+    def force_tracking_active(self) -> bool:
+        """Whether the force integral runs: ``on``; or ``auto`` in the variable mode with the directional
+        law (the paper's law as printed and the fixed-K ablations stay plain admittance)."""
+        if self.mode == "position" or self.force_tracking == "off":
+            return False
+        if self.force_tracking == "on":
+            return True
+        return self.mode == "variable" and self.stiffness_law == "directional"
+
     def to_dict(self) -> dict:
         """Plain dict of the fields (for logging / dataset metadata)."""
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -175,7 +227,8 @@ class ControlOutput:
     wrench_d (6,): the feed-forward F_d after the ramp (zero in position mode and while stopped);
     target_pos (3,), target_quat (4,): the un-compliant x_d from the trajectory layer;
     protective_stop: latched stop flag; fault: why this step deviated (stop, NaN input) or None;
-    filtered_wrench (6,): the low-passed measured wrench the stop and the stiffness law use.
+    filtered_wrench (6,): the low-passed measured wrench the stop and the stiffness law use;
+    force_integral (3,): the force-tracking terms φ n + ψ added to the admittance input (N), zero when off.
     """
 
     pos: np.ndarray
@@ -190,6 +243,7 @@ class ControlOutput:
     protective_stop: bool
     fault: str | None
     filtered_wrench: np.ndarray
+    force_integral: np.ndarray
 
 
 _ZERO6 = (0.0,) * 6
@@ -221,6 +275,7 @@ class VGACC:
                 omega=cfg.omega,
                 zeta=cfg.zeta,
                 k_init=cfg.k_init,
+                mass=cfg.mass,
                 lam=cfg.lam,
                 beta=cfg.beta,
             )
@@ -246,6 +301,9 @@ class VGACC:
         self._krot = (cfg.k_rot,) * 3
         self._position = cfg.mode == "position"
         self._every = cfg.stiffness_update_every
+        self._ft_on = cfg.force_tracking_active
+        self._ft_leak = math.exp(-cfg.dt / cfg.ft_leak_s)
+        self._drag_rate = min(1.0, cfg.dt * cfg.ft_drag_gain)
         self._ready = False
 
     # -- lifecycle ------------------------------------------------------------------------------
@@ -267,6 +325,10 @@ class VGACC:
         self._fault: str | None = None
         self._pending_fault: str | None = None
         self._n = 0
+        self._phi = 0.0  # force integral along _ft_dir (N)
+        self._psi = (0.0, 0.0, 0.0)  # tangential drag compensation (N)
+        self._ft_dir = (0.0, 0.0, 1.0)
+        self._backoff: list | None = None  # [distance backed off, normal, quat] once the stop tripped
         self._k = (
             [*self.law.k, *self._krot] if not self._position else [self.config.k_max] * 3 + list(self._krot)
         )
@@ -349,10 +411,9 @@ class VGACC:
         s = self.traj._sample(t)
         xd, qd, vd, wd = s[0:3], s[3:7], s[14:17], s[20:23]
         fd = _ZERO6
+        fi = (0.0, 0.0, 0.0)
         if self.stop.tripped or (good and self.stop.check(filt)):
-            if adm.vel != (0.0, 0.0, 0.0) or adm.omega != (0.0, 0.0, 0.0):
-                adm._hold(xd, vd, qd, wd)
-            self.ramp.reset()
+            self._protective_backoff(t, filt)
             fault = self._fault = self.stop.reason
         elif not good:
             adm._hold(xd, vd, qd, wd)
@@ -364,19 +425,28 @@ class VGACC:
                 kt = self.law.update((filt[0] - fd[0], filt[1] - fd[1], filt[2] - fd[2]), (s[8], s[9], s[10]))
                 self._k = [kt[0], kt[1], kt[2], *self._krot]
             wa = w if self.adm_filter is None else self.adm_filter.step(w)
+            if self._ft_on:
+                fi = self._force_integral(fd, filt)
             adm._step(
                 xd,
                 vd,
                 qd,
                 wd,
                 self._k,
-                (wa[0] - fd[0], wa[1] - fd[1], wa[2] - fd[2], wa[3] - fd[3], wa[4] - fd[4], wa[5] - fd[5]),
+                (
+                    wa[0] - fd[0] + fi[0],
+                    wa[1] - fd[1] + fi[1],
+                    wa[2] - fd[2] + fi[2],
+                    wa[3] - fd[3],
+                    wa[4] - fd[4],
+                    wa[5] - fd[5],
+                ),
             )
         self._n += 1
 
         K = self._k
         D = self._d_nominal if self._position else adm.damp
-        buf = np.array((*adm.pos, *adm.quat, *adm.vel, *adm.omega, *K, *D, *fd, *xd, *qd, *filt))
+        buf = np.array((*adm.pos, *adm.quat, *adm.vel, *adm.omega, *K, *D, *fd, *xd, *qd, *filt, *fi))
         return ControlOutput(
             buf[0:3],
             buf[3:7],
@@ -390,4 +460,70 @@ class VGACC:
             self.stop.tripped,
             fault,
             buf[38:44],
+            buf[44:47],
+        )
+
+    # -- force tracking and stop response -------------------------------------------------------
+    def _force_integral(self, fd, filt) -> tuple[float, float, float]:
+        """Advance the bounded force integral φ along n = F_d/|F_d| and the tangential drag compensation ψ
+        (module docstring); returns φ·n + ψ (N)."""
+        cfg = self.config
+        fn = math.sqrt(fd[0] * fd[0] + fd[1] * fd[1] + fd[2] * fd[2])
+        phi = self._phi
+        p0, p1, p2 = self._psi
+        if fn >= cfg.f_demand_off:
+            n0, n1, n2 = fd[0] / fn, fd[1] / fn, fd[2] / fn
+            self._ft_dir = (n0, n1, n2)
+            f_along = n0 * filt[0] + n1 * filt[1] + n2 * filt[2]
+            if f_along > cfg.ft_contact_force:
+                k = self._k
+                lim = (n0 * n0 * k[0] + n1 * n1 * k[1] + n2 * n2 * k[2]) * cfg.ft_max_excursion
+                phi += cfg.dt * cfg.ft_gain * (f_along - fn)
+                phi = lim if phi > lim else (-lim if phi < -lim else phi)
+                if self._drag_rate:
+                    # tangential part of the measured force, and ψ → −F_t, bounded by μ·|F_d|
+                    t0, t1, t2 = filt[0] - f_along * n0, filt[1] - f_along * n1, filt[2] - f_along * n2
+                    r = self._drag_rate
+                    p0, p1, p2 = p0 - r * (t0 + p0), p1 - r * (t1 + p1), p2 - r * (t2 + p2)
+                    along = p0 * n0 + p1 * n1 + p2 * n2  # keep ψ in the tangent plane as n turns
+                    p0, p1, p2 = p0 - along * n0, p1 - along * n1, p2 - along * n2
+                    mag = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
+                    cap = cfg.ft_drag_mu * fn
+                    if mag > cap:
+                        c = cap / mag
+                        p0, p1, p2 = p0 * c, p1 * c, p2 * c
+        else:
+            leak = self._ft_leak
+            phi *= leak
+            p0, p1, p2 = p0 * leak, p1 * leak, p2 * leak
+            n0, n1, n2 = self._ft_dir
+        self._phi = phi
+        self._psi = (p0, p1, p2)
+        return (phi * n0 + p0, phi * n1 + p1, phi * n2 + p2)
+
+    def _protective_backoff(self, t: float, filt) -> None:
+        """Latched stop: F_d = 0, back the reference off along the contact normal, then hold.
+
+        Each tick proposes the next point ``stop_backoff_speed · dt`` farther along the normal (never past
+        ``stop_backoff_m`` in total) at the trip orientation; the reference halts at the trip (braking is
+        never limited) and the reference limiter bounds the acceleration of the back-off."""
+        adm = self.admittance
+        cfg = self.config
+        if self._backoff is None:
+            f = math.sqrt(filt[0] * filt[0] + filt[1] * filt[1] + filt[2] * filt[2])
+            normal = (filt[0] / f, filt[1] / f, filt[2] / f) if f > 1e-9 else (0.0, 0.0, 0.0)
+            self._backoff = [0.0, normal, adm.quat]
+            adm._hold(adm.pos, (0.0, 0.0, 0.0), adm.quat, (0.0, 0.0, 0.0))  # halt at once (braking is free)
+            self.ramp.reset()
+            self._phi = 0.0
+            self._psi = (0.0, 0.0, 0.0)
+        travelled, nrm, q0 = self._backoff
+        step = min(cfg.stop_backoff_speed * cfg.dt, cfg.stop_backoff_m - travelled)
+        p = adm.pos
+        x = (p[0] + step * nrm[0], p[1] + step * nrm[1], p[2] + step * nrm[2])
+        v = step / cfg.dt
+        adm._track(x, (v * nrm[0], v * nrm[1], v * nrm[2]), q0, (0.0, 0.0, 0.0))
+        p1 = adm.pos
+        self._backoff[0] = travelled + (
+            (p1[0] - p[0]) * nrm[0] + (p1[1] - p[1]) * nrm[1] + (p1[2] - p[2]) * nrm[2]
         )

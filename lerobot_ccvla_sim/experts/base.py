@@ -96,7 +96,7 @@ def run_episode(
 ) -> dict[str, float]:
     """Reset the session and roll the expert out; returns the session's per-episode metrics."""
     session.reset(rng)
-    expert.reset(session, rng)
+    expert.reset(session, session.operator_rng)
     n = max_steps or session.task.info.max_steps
     for _ in range(n):
         session.apply_action(expert.act(session))

@@ -15,7 +15,7 @@ from lerobot_ccvla.control.rotations import action_rotvec_to_quat
 from lerobot_ccvla_sim.experts.base import Waypoint, WaypointExpert
 from lerobot_ccvla_sim.session import SimSession
 
-PRESS_DEPTH = 0.001  # m below the surface where the pad face settles at 40 N (pad + servo compliance)
+PRESS_DEPTH = 0.0007  # m below the surface where the pad face settles at 40 N (felt pad + servo compliance)
 STROKE_SPEED = 0.05  # m/s
 N_STROKES = 3
 

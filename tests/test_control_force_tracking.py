@@ -1,0 +1,185 @@
+"""VG-ACC force tracking when the contact pose is off, and the protective-stop back-off.
+
+Numpy spring environments (a board at z = 0 with stiffness k_e) check the law itself; the MuJoCo WB scene
+checks the same behaviour through the whole 500 Hz loop (IK, servo, soft eraser pad, F/T sensor).
+"""
+
+import numpy as np
+import pytest
+
+from lerobot_ccvla.control import VGACC, VGACCConfig, action_rotvec_to_quat
+
+Q0 = action_rotvec_to_quat([0.0, 0.0, 0.0])
+P0 = np.array([0.4, 0.1, 0.03])  # start 3 cm above the surface
+
+
+def _approach_and_press(z_target: float, fz: float) -> np.ndarray:
+    """A 2 s chunk: descend from P0 to ``z_target`` while F_d ramps to ``fz``, then hold."""
+    n = 20
+    a = np.zeros((n, 13))
+    a[:, 0:2] = P0[:2]
+    s = np.clip(np.arange(1, n + 1) / 10.0, 0.0, 1.0)
+    a[:, 2] = P0[2] + s * (z_target - P0[2])
+    a[:, 6] = 0.05
+    a[:, 9] = s * fz
+    return a
+
+
+def _surface_run(cfg: VGACCConfig, ke: float, z_target: float, fz: float, seconds: float = 4.0):
+    """Press on a spring board at z = 0 (one-tick sensor delay); returns (forces (N,), last output)."""
+    c = VGACC(cfg)
+    c.reset(0.0, P0, Q0, 0.05)
+    c.set_chunk(_approach_and_press(z_target, fz), 0.0, 0.1)
+    z = float(P0[2])
+    forces = []
+    out = None
+    for k in range(int(seconds / cfg.dt)):
+        f = ke * max(0.0, -z)
+        out = c.step(k * cfg.dt, np.array([0.0, 0.0, f, 0.0, 0.0, 0.0]))
+        z = float(out.pos[2])
+        forces.append(f)
+    return np.array(forces), out
+
+
+@pytest.mark.parametrize("fz", [20.0, 40.0, 60.0])
+@pytest.mark.parametrize("offset", [-0.02, 0.02])  # target 20 mm into / above the real surface
+def test_force_tracks_the_demand_with_the_surface_20mm_off(fz, offset):
+    forces, out = _surface_run(VGACCConfig(), 5e4, offset, fz)
+    hold = forces[-500:]
+    assert not out.protective_stop
+    assert abs(hold.mean() - fz) / fz < 0.01
+    assert hold.std() < 0.01 * fz
+    # the integral carries the spring's pull-back K·(x − x_d), x = −F/k_e the loaded surface height
+    k_z = out.stiffness[2]
+    assert out.force_integral[2] == pytest.approx(k_z * (-fz / 5e4 - offset), rel=0.02)
+    # without the force term the same pose error costs K_min·Δx (8 N at 20 mm): the test can tell
+    plain, _ = _surface_run(VGACCConfig(force_tracking="off"), 5e4, offset, fz)
+    assert abs(plain[-500:].mean() - fz) > 0.8 * 400.0 * abs(offset)
+
+
+def test_force_term_is_off_for_the_fixed_and_paper_ablations_and_bounded():
+    assert VGACCConfig().force_tracking_active
+    assert not VGACCConfig(mode="fixed_low").force_tracking_active
+    assert not VGACCConfig(stiffness_law="paper").force_tracking_active
+    assert VGACCConfig(mode="fixed_low", force_tracking="on").force_tracking_active
+    with pytest.raises(ValueError, match="force_tracking='always'"):
+        VGACCConfig(force_tracking="always")
+    # a surface 15 cm below the target: the excursion bound caps the integral (anti-windup) at K·0.08 m
+    cfg = VGACCConfig(ft_max_excursion=0.08)
+    forces, out = _surface_run(cfg, 5e4, 0.15, 40.0, seconds=5.0)
+    assert abs(out.force_integral[2]) <= out.stiffness[2] * 0.08 + 1e-6
+    assert forces[-500:].mean() < 40.0 - 1.0  # out of reach: the bound, not the demand, decides
+
+
+def test_free_space_does_not_wind_up():
+    # no contact at all: F_d pulls the reference down, but the integral stays frozen at zero
+    c = VGACC(VGACCConfig())
+    c.reset(0.0, P0, Q0, 0.05)
+    c.set_chunk(_approach_and_press(P0[2], 40.0), 0.0, 0.1)
+    for k in range(1500):
+        out = c.step(k * 0.002, np.zeros(6))
+    assert not np.any(out.force_integral)
+
+
+def test_integral_leaks_away_after_the_release():
+    c = VGACC(VGACCConfig())
+    c.reset(0.0, P0, Q0, 0.05)
+    c.set_chunk(_approach_and_press(0.02, 40.0), 0.0, 0.1)
+    z = float(P0[2])
+    for k in range(1500):
+        out = c.step(k * 0.002, np.array([0.0, 0.0, 5e4 * max(0.0, -z), 0.0, 0.0, 0.0]))
+        z = float(out.pos[2])
+    assert abs(out.force_integral[2]) > 5.0
+    release = np.tile(_approach_and_press(0.05, 0.0)[-1], (5, 1))
+    c.set_chunk(release, 3.0, 0.1)
+    for k in range(1500, 1700):  # 0.1 s ramp-down of F_d, then 0.3 s = 6 leak time constants
+        out = c.step(k * 0.002, np.array([0.0, 0.0, 5e4 * max(0.0, -z), 0.0, 0.0, 0.0]))
+        z = float(out.pos[2])
+    assert abs(out.force_integral[2]) < 0.05
+
+
+def test_protective_stop_backs_off_below_10n_within_200ms_and_stays_latched():
+    cfg = VGACCConfig(mode="fixed_high")
+    c = VGACC(cfg)
+    c.reset(0.0, P0, Q0, 0.05)
+    c.set_chunk(_approach_and_press(-0.04, 40.0), 0.0, 0.1)  # 4 cm into a stiff board at K_high: trips
+    ke = 1e5
+    z = float(P0[2])
+    t_trip = None
+    forces = []
+    for k in range(2000):
+        f = ke * max(0.0, -z)
+        forces.append(f)
+        out = c.step(k * cfg.dt, np.array([0.0, 0.0, f, 0.0, 0.0, 0.0]))
+        z = float(out.pos[2])
+        if out.protective_stop and t_trip is None:
+            t_trip = k
+            assert "protective_stop" in out.fault
+    assert t_trip is not None
+    after = np.array(forces[t_trip:])
+    assert after[: int(0.2 / cfg.dt)].max() >= 50.0 or after[0] > 10.0  # it was pressing hard at the trip
+    assert after[int(0.2 / cfg.dt) :].max() < 10.0  # < 10 N from 0.2 s after the trip on
+    assert c.protective_stop and not np.any(out.wrench_d)
+    assert c.set_chunk(_approach_and_press(-0.04, 40.0), 4.0, 0.1) is False  # latched: chunks ignored
+    c.reset(4.0, out.pos, out.quat, 0.05)
+    assert not c.protective_stop
+
+
+# ------------------------------------------------------------------------------ through the MuJoCo loop
+@pytest.fixture(scope="module")
+def wb_sessions():
+    from lerobot_ccvla_sim.session import SessionConfig, SimSession
+    from lerobot_ccvla_sim.tasks.wipe_board import WipeBoardTask
+
+    cfg = SessionConfig(render=False, log_profiles=True)
+    out = {f: SimSession(WipeBoardTask("base", desired_force=f), cfg) for f in (20.0, 40.0, 60.0)}
+    yield out
+    for s in out.values():
+        s.close()
+
+
+@pytest.mark.parametrize("fz", [20.0, 40.0, 60.0])
+def test_sim_wipe_tracks_force_with_the_board_20mm_below_the_target(wb_sessions, fz):
+    from lerobot_ccvla_sim.benchmarks.wb_controller import windowed_errors
+    from lerobot_ccvla_sim.experts.base import run_episode
+    from lerobot_ccvla_sim.experts.wipe import WipeExpert
+
+    session = wb_sessions[fz]
+    errors = {}
+    for name, kw in (("variable", {}), ("no force term", {"force_tracking": "off"})):
+        session.controller = VGACC(VGACCConfig(**kw))
+        expert = WipeExpert(misplace_z=0.02)
+        m = run_episode(session, expert, np.random.default_rng(3))
+        assert not m["protective_stop"]
+        errors[name] = windowed_errors(session, expert, fz)[0]
+    assert errors["variable"] < 5.0
+    assert errors["no force term"] > 2 * errors["variable"]
+
+
+def test_sim_protective_stop_backs_off_the_board(wb_sessions):
+    from lerobot_ccvla_sim.session import action_from_pose
+
+    session = wb_sessions[40.0]
+    session.controller = VGACC(VGACCConfig(mode="fixed_high"))
+    session.reset(np.random.default_rng(0))
+    p = session.task.privileged_state()
+    pos, quat = session.sim.tcp_pose()
+    z_face = p["board_top_z"] + p["face_offset"]
+    target = np.array([pos[0], pos[1], z_face - 0.03])  # 3 cm into the board, stiff: must trip
+    action = action_from_pose(target, quat, session.sim.gripper_width(), np.zeros(6))
+    session.controller.set_chunk(action[None, :], session.sim.time, 1.0)  # reach it within 1 s
+    trip_t = None
+    gt = []
+    for _ in range(int(2.0 / session.dt)):  # tick by tick
+        session.run_for(session.dt)
+        if session.protective_stop and trip_t is None:
+            trip_t = session.sim.time
+        if trip_t is not None:
+            gt.append((session.sim.time - trip_t, session.task.pad_normal_force(session.sim)))
+            if session.sim.time - trip_t > 0.5:
+                break
+    assert trip_t is not None
+    assert "protective_stop" in session.controller.fault
+    late = [f for dt, f in gt if dt >= 0.2]
+    assert late and max(late) < 10.0
+    assert session.protective_stop  # still latched
