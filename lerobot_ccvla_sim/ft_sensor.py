@@ -106,17 +106,28 @@ class FTSensor:
         ]
 
     def update(self) -> None:
-        """Advance the pipeline by one physics step (call after every ``mj_step``)."""
-        w = [a - b for a, b in zip(self.compensated(), self.offset, strict=True)]
+        """Advance the pipeline by one physics step (call after every ``mj_step``). Unrolled floats."""
+        c0, c1, c2, c3, c4, c5 = self.compensated()
+        o0, o1, o2, o3, o4, o5 = self.offset
+        w0, w1, w2, w3, w4, w5 = c0 - o0, c1 - o1, c2 - o2, c3 - o3, c4 - o4, c5 - o5
         if self._noisy:
             if self._noise_i >= len(self._noise):
                 self._noise = (self._rng.standard_normal((_NOISE_BLOCK, 6)) * self._noise_scale).tolist()
                 self._noise_i = 0
-            w = [a + b for a, b in zip(w, self._noise[self._noise_i], strict=True)]
+            n0, n1, n2, n3, n4, n5 = self._noise[self._noise_i]
+            w0, w1, w2, w3, w4, w5 = w0 + n0, w1 + n1, w2 + n2, w3 + n3, w4 + n4, w5 + n5
             self._noise_i += 1
-        self.raw = w
+        self.raw = [w0, w1, w2, w3, w4, w5]
         al = self._alpha
-        self.filtered = [y + al * (x - y) for x, y in zip(w, self.filtered, strict=True)]
+        y0, y1, y2, y3, y4, y5 = self.filtered
+        self.filtered = [
+            y0 + al * (w0 - y0),
+            y1 + al * (w1 - y1),
+            y2 + al * (w2 - y2),
+            y3 + al * (w3 - y3),
+            y4 + al * (w4 - y4),
+            y5 + al * (w5 - y5),
+        ]
 
     def tare(self) -> None:
         """Zero the sensor on the current state; the filter restarts at zero."""

@@ -69,9 +69,10 @@ class SimSession:
         self._ticks_per_s = round(1.0 / self.dt)
         self.state_names = schema.state_names(self.config.history_len)
         self._history = np.zeros((self.config.history_len, 6))
-        self._block_sum = np.zeros(6)
+        self._block_sum = [0.0] * 6
         self._block_n = 0
-        self.last_output = None
+        self._output = None
+        self._stepped = False
         self.operator_rng: np.random.Generator = np.random.default_rng(0)
         self.profiles: dict[str, list] = {}
         self._reset_stats()
@@ -93,10 +94,11 @@ class SimSession:
         self.controller.reset(self.sim.time, pos, quat, self.sim.gripper_width())
         w = self.sim.wrench()
         self._history[:] = w
-        self._block_sum[:] = 0.0
+        self._block_sum = [0.0] * 6
         self._block_n = 0
-        self._last_wrench = w
-        self.last_output = None
+        self._last_wrench = w.tolist()
+        self._output = None
+        self._stepped = False
         self._reset_stats()
 
     def close(self) -> None:
@@ -123,36 +125,62 @@ class SimSession:
         self._run_ticks(max(1, round(duration / self.dt)))
 
     def _run_ticks(self, n: int) -> None:
+        """``n`` ticks of controller → servo IK → physics → F/T → task. Plain floats on purpose: this loop
+        is the cost of every demonstration and evaluation (see ``benchmarks.wb_controller``)."""
         sim, ctrl, task = self.sim, self.controller, self.task
+        advance, servo, physics, ft = ctrl.advance, sim.servo, sim.step_once, sim._ft
         hist_every = self._ticks_per_block
         log_every = max(1, round(0.01 / self.dt)) if self.config.log_profiles else 0
+        dt = self.dt
+        data = sim.data
         w = self._last_wrench
+        grip_cmd = None
+        bs0, bs1, bs2, bs3, bs4, bs5 = self._block_sum
+        block_n = self._block_n
+        peak, peak_f = self.peak_force, self.max_filtered_force
         for _ in range(n):
-            out = ctrl.step(sim.time + self.dt, w)
-            sim.command_pose(out.pos, out.quat, out.twist)
-            sim.command_gripper(out.gripper)
-            sim.step()
-            w = sim.wrench()
+            pos, quat, vel, omega, grip = advance(data.time + dt, w)
+            servo(pos, quat, (*vel, *omega))
+            if grip != grip_cmd:
+                sim.command_gripper(grip)
+                grip_cmd = grip
+            physics()
+            w = ft.filtered
             task.on_control_step(sim, w)
-            self._block_sum += w
-            self._block_n += 1
-            if self._block_n >= hist_every:
+            w0, w1, w2, w3, w4, w5 = w
+            bs0, bs1, bs2, bs3, bs4, bs5 = bs0 + w0, bs1 + w1, bs2 + w2, bs3 + w3, bs4 + w4, bs5 + w5
+            block_n += 1
+            if block_n >= hist_every:
                 self._history[:-1] = self._history[1:]
-                self._history[-1] = self._block_sum / self._block_n
-                self._block_sum[:] = 0.0
-                self._block_n = 0
-            fz_abs = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
-            if fz_abs > self.peak_force:
-                self.peak_force = fz_abs
-            fw = out.filtered_wrench
-            ff = math.sqrt(fw[0] * fw[0] + fw[1] * fw[1] + fw[2] * fw[2])
-            if ff > self.max_filtered_force:
-                self.max_filtered_force = ff
+                self._history[-1] = (bs0 / block_n, bs1 / block_n, bs2 / block_n, bs3 / block_n,
+                                     bs4 / block_n, bs5 / block_n)  # fmt: skip
+                bs0 = bs1 = bs2 = bs3 = bs4 = bs5 = 0.0
+                block_n = 0
+            f2 = w0 * w0 + w1 * w1 + w2 * w2
+            if f2 > peak * peak:
+                peak = math.sqrt(f2)
+            fw = ctrl.filtered_wrench
+            f2 = fw[0] * fw[0] + fw[1] * fw[1] + fw[2] * fw[2]
+            if f2 > peak_f * peak_f:
+                peak_f = math.sqrt(f2)
             self._tick += 1
             if log_every and self._tick % log_every == 0:
-                self._log(out, w)
+                self._log(ctrl.output(), w)
+        self._block_sum = [bs0, bs1, bs2, bs3, bs4, bs5]
+        self._block_n = block_n
+        self.peak_force, self.max_filtered_force = peak, peak_f
         self._last_wrench = w
-        self.last_output = out
+        self._output = None
+        self._stepped = True
+
+    @property
+    def last_output(self):
+        """The controller's :class:`~lerobot_ccvla.control.ControlOutput` of the last tick (None before)."""
+        if not self._stepped:
+            return None
+        if self._output is None:
+            self._output = self.controller.output()
+        return self._output
 
     # ------------------------------------------------------------------ observations
     def tcp_pose_vector(self) -> np.ndarray:

@@ -179,6 +179,9 @@ class UR5eSim:
 
         self._q_cmd = HOME_Q.copy()
         self._q_cmd_list = HOME_Q.tolist()
+        self._q_cmd_buf = (np.empty(6), np.empty(6))  # alternated, so a returned q_cmd is never overwritten
+        self._q_cmd_flip = 0
+        self._servo_pos, self._servo_quat, self._servo_twist = np.empty(3), np.empty(4), np.empty(6)
         self._ff_active = False
         self._quat = np.empty(4)
         self._vel6 = np.empty(6)
@@ -361,30 +364,77 @@ class UR5eSim:
             q, qd = kin.dls_step(q, pos, quat, self.config.ik_damping, twist if i == n_it - 1 else None)
         self._write_cmd(q, qd)
 
+    def servo(self, pos, quat, twist) -> None:
+        """The 500 Hz servoJ path of :meth:`command_pose` for a trusted caller (VG-ACC's reference): ``pos``
+        3 floats (m), ``quat`` 4 floats (unit, wxyz), ``twist`` 6 floats (m/s, rad/s). Only a cheap
+        non-finite guard; the same DLS step, joint-speed clamp and velocity feed-forward."""
+        if not math.isfinite(sum(pos) + sum(quat) + sum(twist)):
+            raise ValueError(f"servo got a non-finite target: pos={pos}, quat={quat}, twist={twist}")
+        kin = self.kin
+        q = self._q_cmd
+        n_it = self.config.ik_iterations
+        p_arr = self._servo_pos
+        q_arr = self._servo_quat
+        t_arr = self._servo_twist
+        p_arr[:] = pos
+        q_arr[:] = quat
+        t_arr[:] = twist
+        qd = None
+        for i in range(n_it):
+            q, qd = kin.dls_step(q, p_arr, q_arr, self.config.ik_damping, t_arr if i == n_it - 1 else None)
+        self._write_cmd(q, qd)
+
     def _write_cmd(self, q: np.ndarray, qd: np.ndarray | None) -> None:
-        # Plain floats: a handful of numpy calls on 6-vectors would cost more than the physics step.
-        prev = self._q_cmd_list
-        qn = q.tolist()
-        delta = [a - b for a, b in zip(qn, prev, strict=True)]
-        big = max(abs(x) for x in delta)
-        scale = self._dq_max / big if big > self._dq_max else 1.0
+        # Plain floats, unrolled over the six joints: numpy calls on 6-vectors (or zips and generator
+        # expressions) would cost more than the physics step.
+        p0, p1, p2, p3, p4, p5 = self._q_cmd_list
+        n0, n1, n2, n3, n4, n5 = q.tolist()
+        d0, d1, d2, d3, d4, d5 = n0 - p0, n1 - p1, n2 - p2, n3 - p3, n4 - p4, n5 - p5
+        big = max(d0, -d0, d1, -d1, d2, -d2, d3, -d3, d4, -d4, d5, -d5)
+        dq_max = self._dq_max
+        scale = dq_max / big if big > dq_max else 1.0
         lo, hi = self._q_lo_list, self._q_hi_list
-        qn = [min(max(p + scale * x, lo[i]), hi[i]) for i, (p, x) in enumerate(zip(prev, delta, strict=True))]
+        qn = [
+            min(max(p0 + scale * d0, lo[0]), hi[0]),
+            min(max(p1 + scale * d1, lo[1]), hi[1]),
+            min(max(p2 + scale * d2, lo[2]), hi[2]),
+            min(max(p3 + scale * d3, lo[3]), hi[3]),
+            min(max(p4 + scale * d4, lo[4]), hi[4]),
+            min(max(p5 + scale * d5, lo[5]), hi[5]),
+        ]
         if qd is None:
             inv_dt = 1.0 / self.dt
-            qdn = [(a - b) * inv_dt for a, b in zip(qn, prev, strict=True)]
+            v0, v1, v2 = (qn[0] - p0) * inv_dt, (qn[1] - p1) * inv_dt, (qn[2] - p2) * inv_dt
+            v3, v4, v5 = (qn[3] - p3) * inv_dt, (qn[4] - p4) * inv_dt, (qn[5] - p5) * inv_dt
         else:
-            qdn = qd.tolist()
-            fast = max(abs(x) for x in qdn) * scale
-            s = scale * (self._vmax / fast if fast > self._vmax else 1.0)
-            qdn = [s * x for x in qdn]
+            v0, v1, v2, v3, v4, v5 = qd.tolist()
+            fast = max(v0, -v0, v1, -v1, v2, -v2, v3, -v3, v4, -v4, v5, -v5) * scale
+            sv = scale * (self._vmax / fast if fast > self._vmax else 1.0)
+            v0, v1, v2, v3, v4, v5 = sv * v0, sv * v1, sv * v2, sv * v3, sv * v4, sv * v5
         self._q_cmd_list = qn
-        self._q_cmd = np.array(qn)
+        self._q_cmd = q_arr = self._q_cmd_buf[self._q_cmd_flip]
+        self._q_cmd_flip ^= 1
+        q_arr[:] = qn
         # Velocity feed-forward inside the servo: ctrl = q_cmd + (kv + b)/kp · q̇_cmd makes the actuator output
         # kp(q_cmd − q) + (kv + b) q̇_cmd − kv q̇, still clamped to its torque range (UR's joint limits).
-        gains = self._ff_gain_list
-        self.data.ctrl[self._arm_act] = [q + g * v for q, g, v in zip(qn, gains, qdn, strict=True)]
+        g0, g1, g2, g3, g4, g5 = self._ff_gain_list
+        self.data.ctrl[self._arm_act] = (
+            qn[0] + g0 * v0,
+            qn[1] + g1 * v1,
+            qn[2] + g2 * v2,
+            qn[3] + g3 * v3,
+            qn[4] + g4 * v4,
+            qn[5] + g5 * v5,
+        )
         self._ff_active = True
+
+    def step_once(self) -> None:
+        """One physics step (the hot path of :meth:`step`)."""
+        mujoco.mj_step(self.model, self.data)
+        self._ft.update()
+        if self._ff_active:
+            self.data.ctrl[self._arm_act] = self._q_cmd
+            self._ff_active = False
 
     def step(self, n: int = 1) -> None:
         """Advance ``n`` physics steps of ``dt``; the F/T pipeline (noise, low-pass) updates every step."""

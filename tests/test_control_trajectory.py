@@ -135,3 +135,31 @@ def test_streamed_single_actions_cruise_without_stop_and_go(late_ticks):
         t += period + late_ticks * tick
     speeds = np.array(speeds[150:])  # after the start-up transient
     assert speeds.min() > 0.8 * v and speeds.max() < 1.2 * v
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    st.integers(1, 6),
+    st.floats(0.03, 0.3),
+    st.floats(-0.05, 0.4),
+    st.integers(0, 2**31 - 1),
+    st.sampled_from(["minjerk", "linear"]),
+)
+def test_vectorised_block_equals_the_per_tick_samples(n, dt, t0, seed, interpolation):
+    """VG-ACC reads the plan through sample_block (one matrix pass per segment); it must equal _sample."""
+    rng = np.random.default_rng(seed)
+    tr = TrajectoryLayer(interpolation)
+    tr.reset(0.0, [0.4, 0.1, 0.3], Q0, 0.05)
+    a = np.zeros((n, 13))
+    a[:, :3] = [0.4, 0.1, 0.3] + rng.normal(0.0, 0.03, (n, 3))
+    a[:, 3:6] = rng.normal(0.0, 0.5, (n, 3))
+    a[:, 6:] = rng.normal(0.0, 10.0, (n, 7))
+    tr.set_chunk(a, 0.01, dt)
+    ts = t0 + 0.002 * np.arange(400)
+    got: list = []
+    while len(got) < len(ts):
+        block = tr.sample_block(float(ts[len(got)]), 0.002, 50)
+        assert 1 <= len(block) <= 50
+        got.extend(block)
+    ref = [tr._sample(float(t)) for t in ts]
+    np.testing.assert_allclose(np.array(got[: len(ts)]), np.array(ref), atol=1e-9)

@@ -310,3 +310,23 @@ def test_spring_environment_is_stable(mode, ke):
         k = out.stiffness[2]
         assert hold.mean() == pytest.approx(40.0 * ke / (ke + k), rel=0.01)
     assert math.isfinite(out.pos[2])
+
+
+def test_advance_and_output_equal_step():
+    """The 500 Hz loop calls advance() (plain floats) and packs output() only when asked: same numbers."""
+    rng = np.random.default_rng(0)
+    a, b = _controller(), _controller()
+    chunk = _press_chunk(z=-0.01, fz=30.0, n=4)
+    a.set_chunk(chunk, 0.0, 0.1)
+    b.set_chunk(chunk, 0.0, 0.1)
+    for k in range(400):
+        w = np.array([0.0, 0.0, 30.0 if k > 100 else 0.0, 0.0, 0.0, 0.0]) + rng.normal(0.0, 0.5, 6)
+        out = a.step(k * 0.002, w)
+        pos, quat, vel, omega, grip = b.advance(k * 0.002, w.tolist())
+        np.testing.assert_array_equal(out.pos, pos)
+        np.testing.assert_array_equal(out.quat, quat)
+        np.testing.assert_array_equal(out.twist, (*vel, *omega))
+        assert out.gripper == grip
+        ob = b.output()
+        for f in ("stiffness", "damping", "wrench_d", "target_pos", "filtered_wrench", "force_integral"):
+            np.testing.assert_array_equal(getattr(out, f), getattr(ob, f))

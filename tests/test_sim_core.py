@@ -375,3 +375,21 @@ def test_hold_freezes_at_measured_configuration(sim: UR5eSim) -> None:
     sim.step(250)
     np.testing.assert_allclose(sim.arm_q(), q_hold, atol=2e-3)
     assert np.abs(sim.arm_qd()).max() < 1e-2
+
+
+def test_servo_fast_path_equals_command_pose() -> None:
+    """The session's servo() (trusted floats) must command exactly what command_pose() commands."""
+    a, b = UR5eSim(), UR5eSim()
+    p0, q0 = a.tcp_pose()
+    for k in range(200):
+        pos = p0 + np.array([0.05 * math.sin(0.02 * k), 0.03 * k / 200, -0.02 * k / 200])
+        quat = q0
+        twist = np.array([0.05, 0.03, -0.02, 0.0, 0.1, 0.0])
+        a.command_pose(pos, quat, twist)
+        b.servo(tuple(pos), tuple(quat), tuple(twist))
+        np.testing.assert_array_equal(a.data.ctrl, b.data.ctrl)
+        a.step()
+        b.step_once()
+    np.testing.assert_array_equal(a.data.qpos, b.data.qpos)
+    with pytest.raises(ValueError, match="non-finite"):
+        b.servo((0.4, float("nan"), 0.3), tuple(q0), (0.0,) * 6)

@@ -82,6 +82,26 @@ def test_no_contact_gives_no_force_metric_and_no_wear(wb):
     np.testing.assert_array_equal(wb.task.ink, ink0)
 
 
+def test_force_metric_counts_a_later_under_press(wb):
+    # press at 40 N, lift off, then press again at only 20 N: the second press never reaches 90 % of 40 N, and
+    # every one of its in-contact samples must count (it used to be dropped once an earlier press existed)
+    wb.reset(np.random.default_rng(6))
+    _press_in_place(wb, 2.0, 40.0)
+    first = wb.task.force_tracking_error()
+    assert first < 5.0
+    a = wb.hold_action()
+    a[2] += 0.03
+    a[9] = 0.0
+    for _ in range(10):
+        wb.apply_action(a)
+    assert wb.task.pad_normal_force(wb.sim) == 0.0  # lifted off: the first press has ended
+    second = _press_in_place(wb, 2.0, 20.0)
+    assert max(second) < 0.9 * 40.0
+    both = wb.task.force_tracking_error()
+    # the 2 s of 20 N (≈ 50 % error) now weigh about as much as the 2 s at 40 N
+    assert both > 15.0
+
+
 def test_protective_stop_fires_on_over_force_push_and_stays_latched():
     s = _session(mode="fixed_high")
     try:
@@ -96,9 +116,13 @@ def test_protective_stop_fires_on_over_force_push_and_stays_latched():
         for _ in range(5):
             s.apply_action(a)
             assert s.protective_stop
-        np.testing.assert_allclose(s.tcp_pose_vector()[:3], held[:3], atol=0.01)
+        now = s.tcp_pose_vector()
+        # backed off along the contact normal (up, by at most the 1 cm back-off), not toward the new command
+        assert 0.0 < now[2] - held[2] <= 0.012
+        np.testing.assert_allclose(now[:2], held[:2], atol=0.002)
+        assert s.task.pad_normal_force(s.sim) < 10.0  # off the board
         assert s.metrics()["protective_stop"] == 1.0 and s.metrics()["success"] == 0.0
-        assert max(fz) > 0
+        assert s.peak_force > 75.0 and max(fz) < 10.0  # tripped between samples, then off the board
         s.reset(np.random.default_rng(5))
         assert not s.protective_stop
     finally:

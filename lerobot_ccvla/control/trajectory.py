@@ -33,6 +33,9 @@ from .rotations import _action_rotvec_to_quat_f, _qexp, _qlog, _qmul, _unit_quat
 __all__ = ["INTERPOLATIONS", "TrajectoryLayer", "TrajectorySample"]
 
 INTERPOLATIONS = ("minjerk", "linear")
+_POW = np.arange(6)
+_DER1 = np.arange(1, 6, dtype=float)  # d/dτ of τ^i, i = 1..5
+_DER2 = np.array([2.0, 6.0, 12.0, 20.0])  # d²/dτ² of τ^i, i = 2..5
 
 
 @dataclass(slots=True)
@@ -80,6 +83,7 @@ class TrajectoryLayer:
         self._qseg: list[tuple[float, ...]] = []
         self._lseg: list[tuple[float, ...]] = []
         self._hold = (*p, *q, g, *w, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        self.revision = getattr(self, "revision", 0) + 1  # bumps whenever the plan changes
         self._ready = True
 
     def hold_current(self, t: float) -> None:
@@ -185,6 +189,7 @@ class TrajectoryLayer:
         self._pcoef = pcoef
         self._qseg = qseg
         self._lseg = lseg
+        self.revision += 1
         self._hold = (*last[0:3], *Q[-1], *last[6:13], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
     # -- evaluation -----------------------------------------------------------------------------
@@ -243,6 +248,46 @@ class TrajectoryLayer:
             ry / h,
             rz / h,
         )
+
+    def sample_block(self, t0: float, dt: float, n: int) -> list[list[float]]:
+        """:meth:`_sample` at ``t0 + j·dt`` for j = 0 … m−1 (m ≤ n), as lists of the same 23 floats, evaluated
+        in a few small matrix products instead of m Python evaluations. The block stops at the end of the
+        segment that contains ``t0`` (m ≥ 1), so every sample in it shares one set of coefficients."""
+        u0 = (t0 - self._t0) / self._dt
+        if u0 >= self._n:
+            return [list(self._hold)] * n
+        if u0 < 0.0:
+            return [list(self._sample(t0))]
+        k = int(u0)
+        step = dt / self._dt
+        m = max(1, min(n, int(math.floor((k + 1 - u0) / step - 1e-9)) + 1))
+        tau = u0 - k + step * np.arange(m)
+        h = self._dt
+        c = np.asarray(self._pcoef[k]).reshape(3, 6)  # x, y, z rows of quintic coefficients
+        powers = tau[:, None] ** _POW  # (m, 6): 1, τ, …, τ⁵
+        out = np.empty((m, 23))
+        out[:, 0:3] = powers @ c.T
+        out[:, 14:17] = (powers[:, :5] @ (c[:, 1:] * _DER1).T) / h
+        out[:, 17:20] = (powers[:, :4] @ (c[:, 2:] * _DER2).T) / (h * h)
+        qw, qx, qy, qz, rx, ry, rz = self._qseg[k]
+        th = math.sqrt(rx * rx + ry * ry + rz * rz)
+        if th < 1e-9:
+            e = np.zeros((m, 4))
+            e[:, 0] = 1.0
+        else:
+            half = 0.5 * th * tau
+            e = np.empty((m, 4))
+            e[:, 0] = np.cos(half)
+            e[:, 1:] = np.sin(half)[:, None] * (np.array((rx, ry, rz)) / th)
+        # exp(τ r) ⊗ q_a as a matrix product: rows of e times the right-multiplication matrix of q_a
+        right = np.array(
+            ((qw, qx, qy, qz), (-qx, qw, -qz, qy), (-qy, qz, qw, -qx), (-qz, -qy, qx, qw)), dtype=float
+        )
+        out[:, 3:7] = e @ right
+        ls = self._lseg[k]
+        out[:, 7:14] = np.asarray(ls[0:7]) + tau[:, None] * np.asarray(ls[7:14])
+        out[:, 20:23] = (rx / h, ry / h, rz / h)
+        return out.tolist()
 
     def sample(self, t: float) -> TrajectorySample:
         """The desired action at time ``t`` (s) as a :class:`TrajectorySample`."""

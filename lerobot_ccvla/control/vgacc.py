@@ -247,6 +247,8 @@ class ControlOutput:
 
 
 _ZERO6 = (0.0,) * 6
+_ZERO3 = (0.0,) * 3
+_BLOCK = 50  # control ticks of trajectory samples evaluated at once
 
 
 class VGACC:
@@ -302,6 +304,8 @@ class VGACC:
         self._position = cfg.mode == "position"
         self._every = cfg.stiffness_update_every
         self._ft_on = cfg.force_tracking_active
+        self._inv_dt = 1.0 / cfg.dt
+        self._tcache: tuple | None = None
         self._ft_leak = math.exp(-cfg.dt / cfg.ft_leak_s)
         self._drag_rate = min(1.0, cfg.dt * cfg.ft_drag_gain)
         self._ready = False
@@ -333,6 +337,7 @@ class VGACC:
             [*self.law.k, *self._krot] if not self._position else [self.config.k_max] * 3 + list(self._krot)
         )
         self._d_nominal = self.admittance.damping(self._k)
+        self._last = (self.traj._sample(float(t)), _ZERO6, _ZERO3, list(self.wrench_filter.value), None)
         self._ready = True
 
     def set_chunk(self, actions, t_start: float, dt: float) -> bool:
@@ -381,7 +386,10 @@ class VGACC:
     # -- the 500 Hz step ------------------------------------------------------------------------
     def step(self, t: float, wrench_ext) -> ControlOutput:
         """One control step at time ``t`` (s) with the measured wrench ``wrench_ext`` (6,) (environment on
-        tool, base frame, N and N·m about the TCP). Returns the :class:`ControlOutput`."""
+        tool, base frame, N and N·m about the TCP). Returns the :class:`ControlOutput`.
+
+        Validating wrapper of :meth:`advance` + :meth:`output`; a 500 Hz loop that only needs the reference
+        calls :meth:`advance` directly."""
         if not self._ready:
             self._check_ready()
         if type(wrench_ext) is np.ndarray:
@@ -397,6 +405,13 @@ class VGACC:
         t = float(t)
         if not math.isfinite(t):
             raise ValueError(f"t must be finite, got {t}")
+        self.advance(t, w)
+        return self.output()
+
+    def advance(self, t: float, w: list[float]) -> tuple:
+        """The hot path of :meth:`step`: ``t`` a finite float (s), ``w`` 6 floats (NaN/Inf allowed: they
+        are guarded). Returns the compliant reference as plain floats ``(pos (3), quat (4), vel (3),
+        omega (3), gripper)``; :meth:`output` packs the whole step afterwards."""
         adm = self.admittance
         fault = self._pending_fault
         self._pending_fault = None
@@ -408,10 +423,10 @@ class VGACC:
             filt = self.wrench_filter.value
             fault = self._fault = f"nonfinite_wrench: {w}; holding the last good reference"
 
-        s = self.traj._sample(t)
+        s = self._sample(t)
         xd, qd, vd, wd = s[0:3], s[3:7], s[14:17], s[20:23]
         fd = _ZERO6
-        fi = (0.0, 0.0, 0.0)
+        fi = _ZERO3
         if self.stop.tripped or (good and self.stop.check(filt)):
             self._protective_backoff(t, filt)
             fault = self._fault = self.stop.reason
@@ -443,10 +458,29 @@ class VGACC:
                 ),
             )
         self._n += 1
+        self._last = (s, fd, fi, filt, fault)
+        return adm.pos, adm.quat, adm.vel, adm.omega, s[7]
 
+    def _sample(self, t: float):
+        """The trajectory sample at ``t``, from a block of the next ``_BLOCK`` control ticks evaluated at once
+        (vectorised) whenever ``t`` leaves the block or the plan changes."""
+        traj = self.traj
+        c = self._tcache
+        if c is not None and c[0] == traj.revision:
+            j = round((t - c[1]) * self._inv_dt)
+            if 0 <= j < len(c[2]) and abs(t - c[1] - j * self.config.dt) < 1e-9:
+                return c[2][j]
+        block = traj.sample_block(t, self.config.dt, _BLOCK)
+        self._tcache = (traj.revision, t, block)
+        return block[0]
+
+    def output(self) -> ControlOutput:
+        """The :class:`ControlOutput` of the last :meth:`advance` (fresh arrays)."""
+        s, fd, fi, filt, fault = self._last
+        adm = self.admittance
         K = self._k
         D = self._d_nominal if self._position else adm.damp
-        buf = np.array((*adm.pos, *adm.quat, *adm.vel, *adm.omega, *K, *D, *fd, *xd, *qd, *filt, *fi))
+        buf = np.array((*adm.pos, *adm.quat, *adm.vel, *adm.omega, *K, *D, *fd, *s[0:3], *s[3:7], *filt, *fi))
         return ControlOutput(
             buf[0:3],
             buf[3:7],
@@ -462,6 +496,11 @@ class VGACC:
             buf[38:44],
             buf[44:47],
         )
+
+    @property
+    def filtered_wrench(self) -> list[float]:
+        """The low-passed measured wrench (6 floats) of the last step."""
+        return self.wrench_filter.value
 
     # -- force tracking and stop response -------------------------------------------------------
     def _force_integral(self, fd, filt) -> tuple[float, float, float]:

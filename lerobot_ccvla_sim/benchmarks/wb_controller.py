@@ -141,12 +141,12 @@ def loop_cost_ratios(session: SimSession, windows: int = 7, ticks: int = 50) -> 
         for _ in range(ticks):
             mujoco.mj_step(m, d_copy)
         mj_us.append((time.perf_counter() - t0) / ticks * 1e6)
-        w = session.sim.wrench()
+        w = session.sim.wrench().tolist()
         ctrl.set_chunk(action[None, :], t_start, 1.0 / session.config.fps)
         dt = session.dt
         t0 = time.perf_counter()
         for k in range(ticks):
-            ctrl.step(t_start + (k + 1) * dt, w)
+            ctrl.advance(t_start + (k + 1) * dt, w)
         ctrl_us.append((time.perf_counter() - t0) / ticks * 1e6)
     tick, mj, ctrl = statistics.median(tick_us), statistics.median(mj_us), statistics.median(ctrl_us)
     return {
