@@ -131,10 +131,18 @@ def test_protective_stop_is_logged_and_the_robot_holds(robot, caplog):
                 break
         assert robot.protective_stop
         held_ref = s.last_output.pos.copy()
-        for _ in range(3):
+        refs = [held_ref]
+        for _ in range(4):
             obs = robot.get_observation()
             robot.send_action(dict(zip(schema.ACTION_NAMES, target.tolist(), strict=True)))
-            np.testing.assert_allclose(s.last_output.pos, held_ref, atol=1e-9)  # the reference is frozen
+            refs.append(s.last_output.pos.copy())
+        refs = np.array(refs)
+        # the reference backs off along the contact normal (up, ≤ 1 cm), never toward the action, then holds
+        assert np.all(np.diff(refs[:, 2]) >= -1e-9)
+        assert 0.0 < refs[-1, 2] - held_ref[2] <= s.controller.config.stop_backoff_m + 1e-6
+        d = refs[-1] - held_ref  # along the measured contact force: mostly up (friction tilts it a little)
+        assert np.linalg.norm(d[:2]) <= 0.5 * d[2]
+        np.testing.assert_allclose(refs[-1], refs[-2], atol=1e-9)  # backed off, now frozen
     assert "PROTECTIVE STOP" in caplog.text
     assert caplog.text.count("PROTECTIVE STOP") == 1
     assert np.isfinite([obs[n] for n in robot.state_names]).all()
