@@ -230,10 +230,10 @@ class CCVLAConfig(PI0Config):
             "history_period_s": self.history_period_s,
         }
 
-    def set_dataset_rates(self, fps: int | None, info: dict[str, Any] | None) -> None:
-        """Record the dataset's fps and (if recorded) its history period; a clash with values already set
-        (e.g. ``--policy.history_period_s``) raises ``ValueError``."""
-        contract = dict((info or {}).get(schema.CONTRACT_INFO_KEY) or {})
+    def set_dataset_rates(self, fps: int | None, contract: dict[str, Any] | None) -> None:
+        """Record the dataset's fps and (if recorded, ``schema.read_rate_contract``) its history period; a
+        clash with values already set (e.g. ``--policy.history_period_s``) raises ``ValueError``."""
+        contract = dict(contract or {})
         data = {"fps": fps, "history_len": contract.get("history_len"),
                 "history_period_s": contract.get("history_period_s")}  # fmt: skip
         bad = schema.contract_mismatch(self.rate_contract(), data)

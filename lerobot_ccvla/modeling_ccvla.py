@@ -319,7 +319,10 @@ class CCVLAPolicy(PI0Policy):
         config.validate_features()
         meta = kwargs.get("dataset_meta")  # lerobot's make_policy passes the training dataset's metadata
         if meta is not None:
-            config.set_dataset_rates(getattr(meta, "fps", None), getattr(meta, "info", None))
+            root = getattr(meta, "root", None)
+            config.set_dataset_rates(
+                getattr(meta, "fps", None), schema.read_rate_contract(root) if root is not None else None
+            )
         self.config = config
         self.init_rtc_processor()
         self.model = CCVLAPytorch(config, rtc_processor=self.rtc_processor)

@@ -26,7 +26,9 @@ mean of the 500 Hz wrench over one history period. ``action`` = ``tcp.*`` target
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -103,19 +105,37 @@ def state_indices(names: Sequence[str], history_len: int | None = None) -> tuple
     return proprio, hist
 
 
-CONTRACT_INFO_KEY = "ccvla"  # key of the rate/history contract in a dataset's meta/info.json
+CONTRACT_FILE = "meta/ccvla_rates.json"  # the rate contract, beside a dataset's meta/info.json
 
 
 def rate_contract(fps: int, history_len: int, history_period_s: float) -> dict[str, float | int]:
     """The rates a dataset, a policy and an env must share: policy fps (Hz), wrench-history length h and the
-    length of one history block mean (s), plus the control rate (Hz). Written to ``info.json`` under
-    :data:`CONTRACT_INFO_KEY` by the recording robot and into the policy config at training."""
+    length of one history block mean (s), plus the control rate (Hz). Written to :data:`CONTRACT_FILE` of a
+    dataset by the recording robot (lerobot's ``info.json`` schema has no room for it) and into the policy
+    config at training."""
     return {
         "fps": int(fps),
         "history_len": int(history_len),
         "history_period_s": float(history_period_s),
         "control_hz": CONTROL_HZ,
     }
+
+
+def read_rate_contract(dataset_root: str | Path) -> dict | None:
+    """The rate contract stored with the dataset at ``dataset_root``, or None if it has none."""
+    path = Path(dataset_root) / CONTRACT_FILE
+    if not path.is_file():
+        return None
+    return json.loads(path.read_text())
+
+
+def write_rate_contract(dataset_root: str | Path, contract: dict) -> None:
+    """Store ``contract`` with the dataset at ``dataset_root`` (atomic replace)."""
+    path = Path(dataset_root) / CONTRACT_FILE
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(contract, indent=2))
+    tmp.replace(path)
 
 
 def contract_mismatch(expected: dict, actual: dict) -> list[str]:

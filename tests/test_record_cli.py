@@ -8,7 +8,6 @@ finished ones; ``lerobot-replay`` replays one episode through VG-ACC.
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
@@ -100,8 +99,7 @@ def test_record_writes_the_schema_dataset(recorded):
     )
     assert list(ds.features["action"]["names"]) == list(schema.ACTION_NAMES)
     # the rate contract (fps, history length and period) is stored with the dataset for training and eval
-    info = json.loads((root / "meta" / "info.json").read_text())
-    assert info[schema.CONTRACT_INFO_KEY] == schema.rate_contract(
+    assert schema.read_rate_contract(root) == schema.rate_contract(
         FPS, schema.DEFAULT_HISTORY_LEN, schema.DEFAULT_HISTORY_PERIOD_S
     )
     for cam in schema.CAMERA_NAMES:

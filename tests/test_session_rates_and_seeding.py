@@ -108,7 +108,7 @@ def test_env_refuses_a_policy_trained_at_other_rates(tmp_path, monkeypatch):
 
 def test_policy_config_takes_the_rates_from_the_dataset_and_rejects_a_clash():
     cfg = CCVLAConfig(model_size="tiny")
-    info = {schema.CONTRACT_INFO_KEY: schema.rate_contract(10, 10, 0.1)}
+    info = schema.rate_contract(10, 10, 0.1)
     cfg.set_dataset_rates(10, info)
     assert (cfg.dataset_fps, cfg.history_period_s) == (10, 0.1)
     clash = CCVLAConfig(model_size="tiny", history_period_s=0.2)
@@ -116,15 +116,29 @@ def test_policy_config_takes_the_rates_from_the_dataset_and_rejects_a_clash():
         clash.set_dataset_rates(10, info)
 
 
-def test_robot_writes_the_rate_contract_and_refuses_a_resume_at_other_rates():
+def test_robot_writes_the_rate_contract_and_refuses_a_resume_at_other_rates(tmp_path):
     from types import SimpleNamespace
 
     from lerobot_ccvla_sim.robot import CCVLAUR5eSim, CCVLAUR5eSimConfig
 
     robot = CCVLAUR5eSim(CCVLAUR5eSimConfig(task="wb_base", history_period_s=0.05))
-    ds = SimpleNamespace(meta=SimpleNamespace(info={}), root="/tmp/x")
+    ds = SimpleNamespace(root=tmp_path)  # what the robot reads of a LeRobotDataset
     robot.write_rate_contract(ds)
-    assert ds.meta.info[schema.CONTRACT_INFO_KEY]["history_period_s"] == 0.05
+    assert schema.read_rate_contract(tmp_path)["history_period_s"] == 0.05
     other = CCVLAUR5eSim(CCVLAUR5eSimConfig(task="wb_base", history_period_s=0.1))
     with pytest.raises(ValueError, match="history_period_s"):
         other.write_rate_contract(ds)
+
+
+def test_policy_reads_the_contract_from_the_training_dataset(tmp_path):
+    from types import SimpleNamespace
+
+    from policy_data import tiny_policy
+
+    from lerobot_ccvla.modeling_ccvla import CCVLAPolicy
+
+    schema.write_rate_contract(tmp_path, schema.rate_contract(10, 10, 0.1))
+    cfg = tiny_policy()[0].config
+    assert cfg.dataset_fps is None and cfg.history_period_s is None
+    CCVLAPolicy(cfg, dataset_meta=SimpleNamespace(fps=10, root=tmp_path))  # what lerobot's make_policy passes
+    assert (cfg.dataset_fps, cfg.history_period_s) == (10, 0.1)
