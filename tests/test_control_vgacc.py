@@ -58,6 +58,13 @@ def test_config_validation_names_the_bad_values():
         VGACCConfig(k_min=3000.0)
     with pytest.raises(ValueError, match=r"mass=\(5.0, -1.0, 5.0\)"):
         VGACCConfig(mass=(5.0, -1.0, 5.0))
+    with pytest.raises(ValueError, match=r"below 5.0 kg was unstable"):
+        VGACCConfig(mass=(5.0, 5.0, 1.0))
+    with pytest.raises(ValueError, match=r"zeta=0.5 must be in \[1.0, 10.0\]"):
+        VGACCConfig(zeta=0.5)
+    with pytest.raises(ValueError, match=r"zeta_rot=20.0"):
+        VGACCConfig(zeta_rot=20.0)
+    VGACCConfig(mass=(5.0, 8.0, 12.0), zeta=1.0)  # inside the stable range
     with pytest.raises(ValueError, match="stiffness_update_every"):
         VGACCConfig(stiffness_update_every=0)
     with pytest.raises(ValueError, match="v_max"):

@@ -62,6 +62,9 @@ __all__ = ["FORCE_TRACKING", "MODES", "VGACC", "ControlOutput", "VGACCConfig"]
 
 MODES = ("variable", "fixed_low", "fixed_high", "position")
 FORCE_TRACKING = ("auto", "on", "off")
+MIN_STABLE_MASS = 5.0  # kg: the smallest translational virtual mass that was stable in the sim (DESIGN.md §5)
+MIN_DAMPING_RATIO = 1.0  # ζ of D = 2ζ√(K·M): at least critically damped
+MAX_DAMPING_RATIO = 10.0
 
 
 @dataclass
@@ -173,6 +176,21 @@ class VGACCConfig:
                 len(v) == 3 and all(math.isfinite(x) and x > 0 for x in v),
                 f"{name}={v!r} must be 3 positive values",
             )
+        m = tuple(self.mass)
+        if len(m) == 3 and all(math.isfinite(x) for x in m) and min(m) < MIN_STABLE_MASS and min(m) > 0:
+            bad.append(
+                f"mass={m!r}: a virtual mass below {MIN_STABLE_MASS} kg was unstable against the stiff contact "
+                "of the sim (DESIGN.md §5: 1 kg diverged at every K); use >= 5 kg per axis"
+            )
+        for name in ("zeta", "zeta_rot"):
+            v = getattr(self, name)
+            if isinstance(v, int | float) and math.isfinite(v) and v > 0:
+                need(
+                    MIN_DAMPING_RATIO <= v <= MAX_DAMPING_RATIO,
+                    f"{name}={v!r} must be in [{MIN_DAMPING_RATIO}, {MAX_DAMPING_RATIO}]: below 1 the "
+                    "admittance is under-damped (the paper asks for critical damping), above "
+                    f"{MAX_DAMPING_RATIO} it barely moves",
+                )
         for name in ("d_min", "d_min_rot", "lam", "alpha_min", "f_demand_off", "f_contact_off",
                      "t_contact_on",
                      "t_release", "ff_ramp_s", "stop_backoff_m", "ft_gain", "ft_contact_force",
