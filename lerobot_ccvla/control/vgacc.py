@@ -179,8 +179,8 @@ class VGACCConfig:
         m = tuple(self.mass)
         if len(m) == 3 and all(math.isfinite(x) for x in m) and min(m) < MIN_STABLE_MASS and min(m) > 0:
             bad.append(
-                f"mass={m!r}: a virtual mass below {MIN_STABLE_MASS} kg was unstable against the stiff contact "
-                "of the sim (DESIGN.md §5: 1 kg diverged at every K); use >= 5 kg per axis"
+                f"mass={m!r}: a virtual mass below {MIN_STABLE_MASS} kg was unstable against the stiff "
+                "contact of the sim (DESIGN.md §5: 1 kg diverged at every K); use >= 5 kg per axis"
             )
         for name in ("zeta", "zeta_rot"):
             v = getattr(self, name)
