@@ -30,6 +30,9 @@ router z-losses are added to the flow-matching loss, and the expert load is logg
 Per-call inputs (force tokens, pooled prefix) are stashed on ``self.model`` by
 :meth:`CCVLAPytorch.force_context` around ``forward`` / ``predict_action_chunk`` (pi0's methods
 have no slot for extra inputs); every new module lives under ``self.model`` so checkpoints load.
+With ``gradient_checkpointing``, the router context is pinned to each checkpointed call so that
+backward's recomputation of ``action_out_proj`` routes exactly as the forward did
+(:meth:`CCVLAPytorch._apply_checkpoint`).
 """
 
 from __future__ import annotations
@@ -80,6 +83,42 @@ _HUB_KWARGS = (
     "revision",
 )
 _LOADING_CHECKPOINT: ContextVar[bool] = ContextVar("ccvla_loading_checkpoint", default=False)
+
+
+class _DropRecordsFromFunction(logging.Filter):
+    """Drops the records at or below ``max_level`` logged from the function named ``func_name``."""
+
+    def __init__(self, func_name: str, max_level: int = logging.WARNING) -> None:
+        super().__init__()
+        self.func_name = func_name
+        self.max_level = max_level
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not (record.funcName == self.func_name and record.levelno <= self.max_level)
+
+
+@contextmanager
+def _quiet_root_records_from(func_name: str) -> Iterator[None]:
+    """Silence the root-logger warnings of one library function for the duration of a call.
+
+    pi0's key fixer logs through the root logger (``logging.warning(...)``). A filter on the root logger
+    sees exactly those records (records propagated from named loggers bypass the root logger's filters),
+    so this drops only that function's WARNING/INFO/DEBUG records and leaves ``logging.disable`` and
+    every logger level as the user set them. If the root logger has no handler, a ``NullHandler`` stands
+    in meanwhile, so that ``logging.warning`` does not run ``basicConfig`` on the user's behalf.
+    """
+    root = logging.getLogger()
+    quiet = _DropRecordsFromFunction(func_name)
+    placeholder = logging.NullHandler() if not root.handlers else None
+    root.addFilter(quiet)
+    if placeholder is not None:
+        root.addHandler(placeholder)
+    try:
+        yield
+    finally:
+        root.removeFilter(quiet)
+        if placeholder is not None:
+            root.removeHandler(placeholder)
 
 
 class FusionMoEResidualLinear(MoEResidualLinear):
@@ -220,6 +259,30 @@ class CCVLAPytorch(PI0Pytorch):
     @property
     def force_enabled(self) -> bool:
         return self.force_fusion_proj is not None
+
+    def _apply_checkpoint(self, func, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN202 - pi0's
+        """pi0's gradient checkpointing, with the MoE routing of this call pinned for the recomputation.
+
+        pi0 checkpoints ``action_out_proj``: backward runs it again, after :meth:`force_context` has
+        cleared the router context, so the MoE residual would be skipped (a different graph: "A different
+        number of tensors was saved"). The context set when the checkpoint is taken is restored around
+        the recomputation (and the forward's ``aux`` kept), so both passes compute the same function.
+        """
+        layer = self.action_out_proj
+        ctx = layer.router_context if isinstance(layer, MoEResidualLinear) else None
+        if ctx is None or not (self.gradient_checkpointing_enabled and self.training):
+            return super()._apply_checkpoint(func, *args, **kwargs)
+        first_run = True
+
+        def pinned(*a: Any, **kw: Any) -> Any:
+            nonlocal first_run
+            if first_run:
+                first_run = False
+                return func(*a, **kw)
+            with layer.recomputing_with(ctx):
+                return func(*a, **kw)
+
+        return super()._apply_checkpoint(pinned, *args, **kwargs)
 
     @contextmanager
     def force_context(self, proprio: Tensor, history: Tensor | None) -> Iterator[None]:
@@ -366,11 +429,8 @@ class CCVLAPolicy(PI0Policy):
                 mismatched key raises.
         """
         raw = load_file(str(self._resolve_weights(source, **hub_kwargs)))
-        logging.disable(logging.WARNING)  # pi0's key fixer warns about every patch-embedding key
-        try:
-            fixed = self._fix_pytorch_state_dict_keys(raw, self.config)
-        finally:
-            logging.disable(logging.NOTSET)
+        with _quiet_root_records_from(PI0Policy._fix_pytorch_state_dict_keys.__name__):
+            fixed = self._fix_pytorch_state_dict_keys(raw, self.config)  # warns about every patch embedding
         incoming = {k if k.startswith("model.") else f"model.{k}": v for k, v in fixed.items()}
         own = self.state_dict()
         report = LoadReport(source=str(source))

@@ -20,6 +20,8 @@ refinement (this is what protects the pretrained behaviour from modality competi
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import torch
@@ -196,6 +198,20 @@ class MoEResidualLinear(nn.Linear):
     @property
     def router_context(self) -> Tensor | None:
         return self._router_context
+
+    @contextmanager
+    def recomputing_with(self, ctx: Tensor | None) -> Iterator[None]:
+        """Re-run the layer under ``ctx`` (e.g. a gradient-checkpoint recomputation during backward).
+
+        Inside, the router context is ``ctx``; on exit the previous context and the ``aux`` statistics of
+        the original forward are put back, so a recomputation leaves no trace on the layer.
+        """
+        saved = self._router_context, self.aux, self.moe.aux
+        self._router_context = ctx
+        try:
+            yield
+        finally:
+            self._router_context, self.aux, self.moe.aux = saved
 
     def forward(self, x: Tensor) -> Tensor:
         """``x`` ``(B, in)`` or ``(B, T, in)`` → same leading shape with ``out_features``."""

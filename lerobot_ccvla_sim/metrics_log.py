@@ -1,10 +1,13 @@
 """Per-episode metrics that survive ``lerobot-eval`` (which keeps only rewards and success).
 
-Every finished episode appends one JSON line ``{"task": ..., "episode": k, "pid": ..., <metrics>}`` to a JSONL
-file. Where it goes, in order: the env's ``metrics_path`` (``--env.metrics_path=...``), else
-``$CCVLA_METRICS_DIR/<task>.jsonl``, else ``./outputs/ccvla_metrics/<task>.jsonl``. Appending with one write
-per line keeps the file valid when several vectorised workers share it. :func:`read_metrics` loads it back
-and :func:`summarize` gives per-metric means.
+Every finished episode appends one JSON line ``{"task": ..., "episode": k, "pid": ..., "seed": s, <metrics>}``
+to a JSONL file (``episode`` counts per env instance, ``pid`` names the process, ``seed`` is the episode's
+reset seed, ``None`` after an autoreset; ``lerobot-eval`` seeds its episode i with ``--seed`` + i). Where it
+goes, in order: the env's ``metrics_path`` (``--env.metrics_path=...``), else
+``$CCVLA_METRICS_DIR/<task>.jsonl``, else ``./outputs/ccvla_metrics/<task>.jsonl``. Each line goes out in one
+``write(2)`` on an ``O_APPEND`` descriptor, so the processes of an ``AsyncVectorEnv`` (or parallel evals)
+sharing the file never interleave or overwrite each other's lines. :func:`read_metrics` loads it back and
+:func:`summarize` gives per-metric means.
 """
 
 from __future__ import annotations
@@ -13,6 +16,8 @@ import json
 import math
 import os
 from pathlib import Path
+
+_ROW_IDS = ("episode", "pid", "seed")  # identify a row; not metrics
 
 
 def default_metrics_path(task_id: str) -> Path:
@@ -28,13 +33,30 @@ class EpisodeMetricsLog:
         self.task_id = task_id
         self.count = 0
 
-    def write(self, metrics: dict[str, float]) -> None:
+    def write(self, metrics: dict[str, float], seed: int | None = None) -> None:
+        """Append one episode's row (NaN metrics become ``null``); ``seed``: the episode's reset seed."""
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        row = {"task": self.task_id, "episode": self.count, "pid": os.getpid()}
+        row = {"task": self.task_id, "episode": self.count, "pid": os.getpid(), "seed": seed}
         row.update({k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in metrics.items()})
-        with open(self.path, "a", encoding="utf-8") as f:
-            f.write(json.dumps(row) + "\n")
+        append_line(self.path, json.dumps(row))
         self.count += 1
+
+
+def append_line(path: str | os.PathLike, line: str) -> None:
+    """Append ``line`` + newline with one ``write(2)`` on an ``O_APPEND`` descriptor (no userspace buffering).
+
+    With ``O_APPEND``, moving to the end of the file and writing are one atomic step, so no process
+    overwrites another's line, and on a local file system one ``write`` is not split by other writers
+    (network file systems may not honour ``O_APPEND``: give each evaluation its own ``metrics_path``). A
+    short write, which only a full disk or a signal causes on a regular file, is completed by more appends.
+    """
+    data = memoryview((line + "\n").encode("utf-8"))
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    try:
+        while data:
+            data = data[os.write(fd, data) :]
+    finally:
+        os.close(fd)
 
 
 def read_metrics(path: str | os.PathLike) -> list[dict]:
@@ -46,7 +68,7 @@ def read_metrics(path: str | os.PathLike) -> list[dict]:
 def summarize(rows: list[dict]) -> dict[str, float]:
     """Mean of every numeric metric over rows (None/NaN entries skipped)."""
     keys = sorted(
-        {k for r in rows for k, v in r.items() if isinstance(v, (int, float)) and k not in ("episode", "pid")}
+        {k for r in rows for k, v in r.items() if isinstance(v, (int, float)) and k not in _ROW_IDS}
     )
     out = {}
     for k in keys:

@@ -147,5 +147,38 @@ def test_async_vector_env_runs_the_plugin_in_worker_processes(tmp_path):
         assert batch["observation.images.front"].shape == (2, 3, 32, 32)
         assert not terminated.any() and not info["is_success"].any()
         assert list(vec.call("task_description"))[0].startswith("press")
+        # lerobot-eval probes get_attr("task"): a missing attribute would shut the workers down
+        assert list(vec.get_attr("task")) == ["pb_base", "pb_base"]
+        vec.step(hold)  # both workers still answer
     finally:
         vec.close()
+
+
+def _append_rows(path: str, n_rows: int, width: int) -> None:
+    from lerobot_ccvla_sim.metrics_log import EpisodeMetricsLog
+
+    log = EpisodeMetricsLog(path, "wb_base")
+    for k in range(n_rows):
+        log.write({"blob": f"{k}:" + "x" * width}, seed=k)
+
+
+def test_metrics_rows_of_concurrent_writers_stay_whole(tmp_path):
+    """Several processes appending long rows to one metrics file: every line is one whole row."""
+    import multiprocessing
+
+    from lerobot_ccvla_sim.metrics_log import read_metrics
+
+    path = str(tmp_path / "m.jsonl")
+    ctx = multiprocessing.get_context("fork")
+    procs = [ctx.Process(target=_append_rows, args=(path, 40, 70_000)) for _ in range(4)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(60)
+    assert all(p.exitcode == 0 for p in procs)
+    rows = read_metrics(path)
+    assert len(rows) == 160
+    for pid in {p.pid for p in procs}:
+        mine = [r for r in rows if r["pid"] == pid]
+        assert [r["episode"] for r in mine] == list(range(40)) == [r["seed"] for r in mine]
+        assert all(r["blob"] == f"{r['episode']}:" + "x" * 70_000 for r in mine)

@@ -102,3 +102,12 @@ def test_train_stage1_then_stage2_and_reload(dataset, tmp_path):
     assert actions.shape == (1, CHUNK, schema.ACTION_DIM) and torch.isfinite(actions).all()
     policy.reset()
     assert policy.select_action(batch).shape == (1, schema.ACTION_DIM)
+
+
+def test_train_stage2_with_gradient_checkpointing(dataset, tmp_path):
+    """One real stage-II step with ``--policy.gradient_checkpointing=true`` (backward recomputes the MoE)."""
+    log = _train(
+        dataset, tmp_path / "gc", "--policy.stage=2", "--policy.gradient_checkpointing=true", steps=1
+    )
+    assert "expert_load_0" in log and "moe_balance_loss" in log
+    assert (tmp_path / "gc" / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()

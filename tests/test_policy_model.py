@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
@@ -264,3 +265,87 @@ def test_batched_eval_moe_matches_sparse_path():
     batched = layer(x)
     torch.testing.assert_close(batched, sparse, rtol=1e-5, atol=1e-5)
     assert not torch.allclose(sparse, linear(x))  # the residual is live
+
+
+def _stage2_step(data, gradient_checkpointing: bool) -> tuple[CCVLAPolicy, torch.Tensor, dict, dict]:
+    """Stage-II loss, loss dict and gradients on a fixed batch, noise and (non-zero) weights."""
+    policy, pre, _ = tiny_policy(H, chunk=T, stage=2, seed=3, gradient_checkpointing=gradient_checkpointing)
+    gen = torch.Generator().manual_seed(7)
+    with torch.no_grad():  # leave the zero-initialised fusion / expert outputs behind
+        for p in policy.parameters():
+            p.add_(0.05 * torch.randn(p.shape, generator=gen))
+    policy.train()
+    loss, info = _forward(policy, pre(raw_batch(data, range(4))), seed=11)
+    loss.backward()
+    grads = {n: p.grad.clone() for n, p in policy.named_parameters() if p.grad is not None}
+    return policy, loss.detach(), info, grads
+
+
+def test_stage2_gradient_checkpointing_matches_plain_backward(data):
+    plain, loss0, info0, grads0 = _stage2_step(data, gradient_checkpointing=False)
+    ckpt, loss1, info1, grads1 = _stage2_step(data, gradient_checkpointing=True)
+    assert ckpt.model.gradient_checkpointing_enabled and not plain.model.gradient_checkpointing_enabled
+    s0, s1 = plain.state_dict(), ckpt.state_dict()
+    assert all(torch.equal(s0[k], s1[k]) for k in s0), "both runs must start from the same weights"
+
+    torch.testing.assert_close(loss1, loss0, rtol=1e-5, atol=1e-6)
+    assert info1.keys() == info0.keys() and "moe_balance_loss" in info1
+    for key, value in info0.items():
+        assert info1[key] == pytest.approx(value, rel=1e-5, abs=1e-6), key
+    assert grads1.keys() == grads0.keys()
+    for name, grad in grads0.items():
+        torch.testing.assert_close(grads1[name], grad, rtol=1e-4, atol=1e-6, msg=name)
+    moe = "model.action_out_proj.moe."
+    assert any(n.startswith(moe + "experts.") and g.abs().sum() > 0 for n, g in grads1.items())
+    assert grads1[moe + "router.weight"].abs().sum() > 0
+    assert any(n.startswith("model.force_history_encoder.") and g.abs().sum() > 0 for n, g in grads1.items())
+    # the recomputation during backward leaves no routing state behind
+    assert ckpt.model.action_out_proj.router_context is None
+
+
+def test_loading_weights_keeps_the_users_logging_settings(tmp_path, caplog):
+    stage1, _, _ = tiny_policy(H, chunk=T, stage=1)
+    stage1.save_pretrained(tmp_path / "s1")
+    root, ours = logging.getLogger(), logging.getLogger("lerobot_ccvla.modeling_ccvla")
+    saved = (logging.root.manager.disable, root.level, ours.level)
+
+    def settings() -> tuple:
+        return logging.root.manager.disable, root.level, ours.level, list(root.handlers), list(root.filters)
+
+    def messages() -> list[str]:
+        return [r.getMessage() for r in caplog.records]
+
+    try:
+        logging.disable(logging.INFO)  # the user's choice: nothing at INFO or below, anywhere
+        root.setLevel(logging.ERROR)
+        ours.setLevel(logging.DEBUG)
+        before = settings()
+        tiny_policy(H, chunk=T, stage=2, init_from=str(tmp_path / "s1"))  # construction + non-strict load
+        CCVLAPolicy.from_pretrained(tmp_path / "s1")  # strict load
+        assert settings() == before
+        assert not any(m.startswith("weights from") for m in messages()), "the INFO report must stay disabled"
+
+        logging.disable(logging.NOTSET)
+        root.setLevel(logging.DEBUG)  # the root logger itself would pass pi0's warnings now
+        caplog.clear()
+        before = settings()
+        CCVLAPolicy.from_pretrained(tmp_path / "s1")
+        assert settings() == before
+        assert any(m.startswith("weights from") for m in messages()), "our own report is still logged"
+        # pi0's key fixer's root-logger warnings about every patch-embedding key stay silenced
+        assert not any("Vision embedding key" in m for m in messages())
+
+        # an unconfigured process stays unconfigured (pi0's logging.warning would run basicConfig)
+        handlers = list(root.handlers)
+        for h in handlers:
+            root.removeHandler(h)
+        try:
+            CCVLAPolicy.from_pretrained(tmp_path / "s1")
+            assert root.handlers == []
+        finally:
+            for h in handlers:
+                root.addHandler(h)
+    finally:
+        logging.disable(saved[0])
+        root.setLevel(saved[1])
+        ours.setLevel(saved[2])
