@@ -35,7 +35,9 @@ ACTION_HIGH = np.array(
 
 
 class CCVLASimEnv(gym.Env):
-    """One CC-VLA task condition (``task``: e.g. ``"wb_base"``, ``"PB-OOD"``)."""
+    """One CC-VLA task condition (``task``: e.g. ``"wb_base"``, ``"PB-OOD"``); ``physics_variation``:
+    ``"none"`` (today's conditions) or ``"hidden"`` (hidden per-episode physics, see
+    :mod:`lerobot_ccvla_sim.tasks.base`)."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": schema.DEFAULT_FPS}
 
@@ -50,13 +52,14 @@ class CCVLASimEnv(gym.Env):
         controller_mode: str = "variable",
         ft_noise_std: float = 0.0,
         metrics_path: str | None = None,
+        physics_variation: str = "none",
     ) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
         self.task_id = canonical_task_id(task)
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": fps}
-        self._task = make_task(self.task_id)
+        self._task = make_task(self.task_id, physics_variation)
         cfg = SessionConfig(
             fps=fps,
             history_len=history_len,
@@ -66,6 +69,9 @@ class CCVLASimEnv(gym.Env):
         )
         self.session = SimSession(self._task, cfg)
         self.task_description = self._task.info.description
+        # lerobot-eval reads `task_description` and `task` from every sub-env (call/get_attr); in an
+        # AsyncVectorEnv worker a missing attribute shuts the worker down
+        self.task = self.task_id
         self.state_names = list(self.session.state_names)
         n_state = len(self.state_names)
         img = spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
@@ -79,12 +85,14 @@ class CCVLASimEnv(gym.Env):
         self._metrics_log = EpisodeMetricsLog(metrics_path, self.task_id)
         self._last_obs: dict[str, Any] | None = None
         self._episode_done = False
+        self._episode_seed: int | None = None  # the reset seed of the current episode (None: autoreset)
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         if self.session.steps and not self._episode_done:  # truncated by the TimeLimit wrapper: log it now
             self._finish_episode()
+        self._episode_seed = seed
         self.session.reset(self.np_random)
         self._episode_done = False
         self._last_obs = self.session.observation()
@@ -105,15 +113,19 @@ class CCVLASimEnv(gym.Env):
         return self._last_obs, float(success), terminated, False, info
 
     def _finish_episode(self) -> dict[str, float]:
-        metrics = self.session.metrics()
+        metrics = self.episode_metrics()
         if not self._episode_done:
-            self._metrics_log.write(metrics)
+            self._metrics_log.write(metrics, seed=self._episode_seed)
             self._episode_done = True
         return metrics
 
     def episode_metrics(self) -> dict[str, float]:
-        """Metrics of the current episode so far (also written to ``metrics_path`` when it ends)."""
-        return self.session.metrics()
+        """Metrics of the current episode so far (also written to ``metrics_path`` when it ends); under
+        ``physics_variation="hidden"`` also the episode's hidden parameters as ``hidden.<name>`` (SI)."""
+        metrics = self.session.metrics()
+        if self._task.hidden:
+            metrics.update({f"hidden.{k}": v for k, v in self._task.hidden_parameters().items()})
+        return metrics
 
     def render(self):
         if self._last_obs is None or "pixels" not in self._last_obs:

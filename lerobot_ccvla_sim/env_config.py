@@ -55,6 +55,9 @@ class CCVLASimEnvConfig(EnvConfig):
     history_period_s: float = schema.DEFAULT_HISTORY_PERIOD_S  # length of one wrench-history block mean (s)
     controller_mode: str = "variable"  # VG-ACC mode: variable, fixed_low, fixed_high, position
     ft_noise_std: float = 0.0  # Gaussian F/T sensor noise (N; torques get a tenth, N·m)
+    # Hidden per-episode physics: "none" (today's conditions) or "hidden" (latch depth/force, socket offset,
+    # board height/stiffness, hinge friction drawn per episode; invisible at 96²; see the README)
+    physics_variation: str = "none"
     metrics_path: str | None = (
         None  # JSONL file for per-episode metrics (None: $CCVLA_METRICS_DIR or outputs/)
     )
@@ -66,6 +69,9 @@ class CCVLASimEnvConfig(EnvConfig):
         from lerobot_ccvla_sim.tasks import canonical_task_id
 
         self.task = canonical_task_id(self.task or "wb_base")
+        from lerobot_ccvla_sim.tasks.base import check_physics_variation
+
+        check_physics_variation(self.physics_variation)
         if self.image_size < 16:
             raise ValueError(f"image_size must be >= 16 pixels, got {self.image_size}")
         if self.controller_mode not in ("variable", "fixed_low", "fixed_high", "position"):
@@ -118,6 +124,7 @@ class CCVLASimEnvConfig(EnvConfig):
             "history_period_s": self.history_period_s,
             "controller_mode": self.controller_mode,
             "ft_noise_std": self.ft_noise_std,
+            "physics_variation": self.physics_variation,
             "metrics_path": self.metrics_path,
             "render_mode": self.render_mode,
         }

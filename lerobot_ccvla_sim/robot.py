@@ -89,6 +89,7 @@ class CCVLAUR5eSimConfig(RobotConfig):
         "variable"  # VG-ACC mode of plain actions: variable, fixed_low, fixed_high, position
     )
     ft_noise_std: float = 0.0  # Gaussian F/T force noise std (N)
+    physics_variation: str = "none"  # hidden per-episode physics: "none" (today's) or "hidden" (see README)
     seed: int = 0  # base seed; episode k's scene is drawn from default_rng([seed, k])
     episode_index: int = 0  # scene index at connect (set it to the replayed episode for lerobot-replay)
     episode_signal: str = "auto"  # how episodes are detected: auto (lerobot-record's loop), clock, none
@@ -120,6 +121,10 @@ class CCVLAUR5eSimConfig(RobotConfig):
             bad.append(
                 f"need episode_time_s={self.episode_time_s} > 0 and reset_time_s={self.reset_time_s} >= 0"
             )
+        from lerobot_ccvla_sim.tasks.base import PHYSICS_VARIATIONS
+
+        if self.physics_variation not in PHYSICS_VARIATIONS:
+            bad.append(f"physics_variation={self.physics_variation!r} not in {PHYSICS_VARIATIONS}")
         if self.ft_noise_std < 0 or self.episode_index < 0:
             bad.append(f"need ft_noise_std={self.ft_noise_std} and episode_index={self.episode_index} >= 0")
         if bad:
@@ -224,7 +229,7 @@ class CCVLAUR5eSim(Robot):
             sim=SimConfig(image_size=c.image_size, ft_noise_std=c.ft_noise_std, seed=c.seed),
             controller=VGACCConfig(mode=c.controller_mode),
         )
-        self.session = SimSession(make_task(c.task), scfg)
+        self.session = SimSession(make_task(c.task, c.physics_variation), scfg)
         self._vgacc = self.session.controller
         self.reset_scene(c.episode_index)
         self._start_episode(c.episode_index)
@@ -318,18 +323,21 @@ class CCVLAUR5eSim(Robot):
         return schema.rate_contract(c.fps, c.history_len, c.history_period_s)
 
     def write_rate_contract(self, dataset: Any) -> None:
-        """Store :meth:`rate_contract` in ``dataset.meta.info`` (saved to ``info.json`` with each episode).
+        """Store :meth:`rate_contract` with ``dataset`` (``<root>/meta/ccvla_rates.json``).
 
-        Raises ``ValueError`` when a resumed dataset was recorded with other rates."""
-        info = dataset.meta.info
+        Raises ``ValueError`` when a resumed dataset was recorded with other rates; an object without a
+        ``root`` (not a LeRobotDataset) is left alone."""
+        root = getattr(dataset, "root", None)
+        if root is None:
+            return
         mine = self.rate_contract()
-        old = info.get(schema.CONTRACT_INFO_KEY)
+        old = schema.read_rate_contract(root)
         if old and schema.contract_mismatch(old, mine):
             raise ValueError(
-                f"ccvla_ur5e_sim: the dataset at {dataset.root} was recorded with {old}, this robot runs "
+                f"ccvla_ur5e_sim: the dataset at {root} was recorded with {old}, this robot runs "
                 f"{mine}; pass the same --robot.fps/--robot.history_len/--robot.history_period_s"
             )
-        info[schema.CONTRACT_INFO_KEY] = mine
+        schema.write_rate_contract(root, mine)
 
     # ------------------------------------------------------------------ observation
     def get_observation(self) -> dict[str, Any]:

@@ -1,10 +1,13 @@
 """Scripted-expert success rates, mean per-episode metrics and the sim real-time factor per task condition.
 
     python -m lerobot_ccvla_sim.benchmarks.experts [--episodes 50] [--tasks pb_base,wb_base]
+        [--physics-variation none|hidden]
 
 Each condition runs ``--episodes`` seeded episodes (seeds 0..n-1) of its scripted expert through VG-ACC in the
 default ("variable") controller mode, without rendering. OW reports its two phases (OW-1 pull, OW-2 push)
 as separate rows. The real-time factor is simulated seconds per wall second on one core.
+``--physics-variation hidden`` draws the hidden per-episode physics (:mod:`lerobot_ccvla_sim.tasks.base`);
+the force experts against a blind baseline are compared by :mod:`.blind_baseline`.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from tqdm import tqdm
 
 from lerobot_ccvla_sim.experts import make_expert, run_episode
 from lerobot_ccvla_sim.session import SessionConfig, SimSession
-from lerobot_ccvla_sim.tasks import available_tasks, make_task
+from lerobot_ccvla_sim.tasks import PHYSICS_VARIATIONS, available_tasks, make_task
 
 SHOWN = (
     "peak_force",
@@ -32,8 +35,8 @@ SHOWN = (
 )
 
 
-def evaluate(task_id: str, episodes: int) -> tuple[list[dict], float]:
-    session = SimSession(make_task(task_id), SessionConfig(render=False))
+def evaluate(task_id: str, episodes: int, physics_variation: str = "none") -> tuple[list[dict], float]:
+    session = SimSession(make_task(task_id, physics_variation), SessionConfig(render=False))
     rows, sim_s, wall = [], 0.0, 0.0
     try:
         for seed in tqdm(range(episodes), desc=task_id, leave=False):
@@ -56,10 +59,11 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--tasks", default=",".join(available_tasks()))
+    ap.add_argument("--physics-variation", default="none", choices=PHYSICS_VARIATIONS)
     args = ap.parse_args(argv)
     table = []
     for task_id in args.tasks.split(","):
-        rows, rtf = evaluate(task_id, args.episodes)
+        rows, rtf = evaluate(task_id, args.episodes, args.physics_variation)
         stops = _mean(rows, "protective_stop")
         if task_id.startswith("ow"):
             for phase in ("ow1_success", "ow2_success"):
@@ -67,7 +71,10 @@ def main(argv: list[str] | None = None) -> None:
                 table.append((f"{task_id} (OW-{phase[2]})", float(np.mean(ok)), stops, rows, rtf))
         else:
             table.append((task_id, _mean(rows, "success"), stops, rows, rtf))
-    print(f"\nScripted experts, {args.episodes} seeded episodes per condition, VG-ACC variable mode")
+    print(
+        f"\nScripted experts, {args.episodes} seeded episodes per condition, VG-ACC variable mode, "
+        f"physics variation {args.physics_variation!r}"
+    )
     print("| condition | success | protective stop | " + " | ".join(SHOWN) + " | RTF |")
     print("|---|---|---|" + "---|" * len(SHOWN) + "---|")
     for name, succ, stops, rows, rtf in table:

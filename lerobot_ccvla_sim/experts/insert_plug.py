@@ -9,7 +9,9 @@ What it uses, exactly
   visual estimate: the hole-pattern centre gets a lateral error of ``|e| ∈ [2, 4]`` mm in a random
   direction (well beyond the 0.75 mm clearance, so straight descent fails and the search is needed), the
   face height ±2 mm, the yaw N(0, 0.25°). This estimate places the *approach* waypoint: pin tips 12 mm above
-  the estimated face, over the estimated hole centre.
+  the estimated face, over the estimated hole centre. The privileged state is the *visible* socket: under the
+  task's hidden variation the real holes sit another 3–4.5 mm away, which only the search below finds (up to
+  ≈ 8.5 mm of total error, inside the 9 mm spiral).
 * Below that waypoint (the last centimetre) nothing privileged: the descent moves straight down at
   15 mm/s until the measured (30 Hz filtered) wrench ``session.current_wrench()`` reads ``fz > 3 N``; the
   face height is then the *measured* TCP z after 0.3 s of pressing (``z_contact``). The spiral is centred on
@@ -22,7 +24,7 @@ Force strategy (notes §9: "search needs a low normal force and a stiff lateral 
 Contact phases command ``F_d,z = +8 N`` (search) and ``+10 N`` (push) with the pose target at (search) or
 below (push) the contact height, so the normal force is ≈ F_d and friction (μ 0.3 → ≈ 2.4 N) stays far below
 ``K_xy · r``. Search: an Archimedean spiral ``r = p·θ/2π`` with pitch ``p`` = 1 mm at 0.6 turn/s in the face
-plane, up to ``SPIRAL_MAX_R`` = 5 mm, then it starts over half a turn rotated.
+plane, up to ``SPIRAL_MAX_R`` = 9 mm, then it starts over half a turn rotated.
 
 Controller: the default ``"variable"`` mode (directional law) suits this search as is: x/y carry no F_d
 and see no large unexpected force (friction ≪ ``f_contact_on`` = 30 N), so they stay at K_max = 2500 N/m,
@@ -54,7 +56,7 @@ F_PUSH = 10.0  # N, feed-forward normal force while pushing home
 SETTLE_S = 0.3  # s of pressing before the contact height is read
 SPIRAL_PITCH = 0.001  # m per turn
 SPIRAL_RATE = 0.6  # turn/s
-SPIRAL_MAX_R = 0.005  # m
+SPIRAL_MAX_R = 0.009  # m
 DROP = 0.0025  # m below z_contact that means "the pins are in the holes"
 SEATED = 0.0165  # m below z_contact that means "pushed home" (success depth is 15 mm)
 PUSH_S = 1.0  # s to move the target down to the push depth
@@ -107,6 +109,7 @@ class InsertPlugExpert(Expert):
         self.contact_xy = self.est_xy.copy()
         self.spiral_r = 0.0
         self.search_time = 0.0
+        self.descend_time = float("nan")  # s from the end of the approach to the felt contact
         self._phase_offset = 0.0
         self.log = []
         self._done = False
@@ -137,6 +140,7 @@ class InsertPlugExpert(Expert):
         elif self.phase == "descend":
             self._target = self.above - np.array([0.0, 0.0, min(DESCEND_SPEED * self._t, DESCEND_MAX)])
             if fz > F_CONTACT:
+                self.descend_time = self._t
                 self._target = pos.copy()
                 self.contact_xy = pos[:2].copy()
                 self._goto("hold" if self.above[2] - pos[2] > SELF_SEATED else "settle")

@@ -21,6 +21,17 @@ Motion plan (base frame; ``a = φ + θ`` is the sash's absolute yaw, see :mod:`.
    winds up a large spring force), until ``push_deg``; the desired wrench is the expected push force;
 6. back off along the outer normal and lift.
 
+Force adaptation (pull and push): the desired wrench's magnitude starts at the expected resistance
+(``PULL_FORCE`` 8 N, ``PUSH_FORCE`` 6 N) and the operator leans in at ``FORCE_RATE`` (15 N/s, up to
+``PULL_FORCE_MAX`` 35 N / ``PUSH_FORCE_MAX`` 25 N) while the measured angle lags the plan by more than
+``LAG_DEG`` (2°), eases off once it caught up and stops pushing while the sash runs ahead of the plan (a
+light hinge must not be flung against its stop); the pull target never leads the measured angle by more than
+``MAX_LEAD_DEG`` either, and a pull / push may run up to
+``EXTRA_S`` (4 s) past its planned end while the sash still lags its goal. So a stiffer hinge than expected
+(the hidden variation's friction, or a controller that tracks F_d exactly) is opened by more force, not by a
+larger position error. ``blind=True`` (the blind baseline, :mod:`.blind`) never reads the window angle:
+every measured angle is replaced by the plan and there is no adaptation.
+
 Operator-like noise (when ``noise=True``): speed ±20 %, grasp offsets of a few mm, pull angle 32–40°, final
 angle 88–96°, push radius ±1 cm, small tilts.
 """
@@ -30,12 +41,16 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from lerobot_ccvla.control.rotations import action_rotvec_to_quat, slerp
 from lerobot_ccvla_sim.experts.base import Expert
 from lerobot_ccvla_sim.session import SimSession, action_from_pose
+
+if TYPE_CHECKING:
+    from lerobot_ccvla_sim.sim_core import UR5eSim
 
 FINGER_HALF_Y = 0.014  # m, half thickness of the closed finger block across the fingers (tool y)
 PRESS = 0.004  # m the push target sits inside the sash's outer face
@@ -44,6 +59,11 @@ LIFT = 0.085  # m above the sash top when moving over the handle / the gap
 MAX_LEAD_DEG = 6.0  # the push target leads the measured window angle by at most this (deg)
 PULL_FORCE = 8.0  # N, expected tangential resistance at the handle (the demonstrated contact wrench)
 PUSH_FORCE = 6.0  # N, expected push force at the edge
+PULL_FORCE_MAX = 35.0  # N, ceiling of the adaptive pull force (a stiff hinge needs more than expected)
+PUSH_FORCE_MAX = 25.0  # N, ceiling of the adaptive push force
+FORCE_RATE = 15.0  # N/s, how fast the operator leans in while the sash lags the plan (and eases off)
+LAG_DEG = 2.0  # the sash lagging the plan by more than this (deg) means "push harder"
+EXTRA_S = 4.0  # s a pull / push may run past its planned end while the sash still lags the goal
 
 Pose = tuple[np.ndarray, np.ndarray, float, np.ndarray]  # pos (3,), quat (4,), gripper (m), wrench (6,)
 
@@ -85,9 +105,17 @@ class OpenWindowExpert(Expert):
     """Scripted two-phase window opener; see the module docstring."""
 
     def __init__(
-        self, noise: bool = True, pull_deg: float | None = None, push_deg: float | None = None
+        self,
+        noise: bool = True,
+        pull_deg: float | None = None,
+        push_deg: float | None = None,
+        blind: bool = False,
     ) -> None:
         self.noise = noise
+        self.blind = blind  # True: never read the window angle, assume the plan (the blind baseline)
+        self.press = PRESS  # m, how far the push target sits inside the sash's outer face
+        self.finger_half_y = FINGER_HALF_Y
+        self.pull_reached_deg = float("nan")  # measured angle at the end of the pull (deg)
         self._pull_deg = pull_deg
         self._push_deg = push_deg
         self._segments: list[_Segment] = []
@@ -114,6 +142,11 @@ class OpenWindowExpert(Expert):
         self._stage = 0
         self._done = False
         self._segments = []
+        self._dt = 1.0 / session.config.fps
+        self._force = PULL_FORCE  # N, the adaptive magnitude of the current pull / push
+        self._extra = 0.0  # s the current pull / push has run past its planned end
+        self.max_pull_force = 0.0  # N, largest adaptive pull force used (diagnostics)
+        self.max_push_force = 0.0  # N, largest adaptive push force used
         self._plan_grasp_and_pull()
 
     @property
@@ -145,6 +178,28 @@ class OpenWindowExpert(Expert):
     def _dur(self, base: float) -> float:
         return base / self.speed
 
+    def _angle(self, sim: UR5eSim, assumed: float) -> float:
+        """The measured window angle (rad), or ``assumed`` when blind."""
+        return assumed if self.blind else self.task.window_angle(sim)
+
+    def _adapt(self, th_plan: float, lo: float, hi: float) -> float:
+        """Lean in while the measured sash angle lags ``th_plan`` (rad) by more than ``LAG_DEG``, ease off
+        once it has caught up; while it runs ahead, no force at all (the pose target, a few degrees behind,
+        holds it back) and the next lean starts again from ``lo``. Returns the force magnitude (N): 0 or
+        within [lo, hi]. Called once per action."""
+        if self.blind:
+            return lo
+        lag = math.degrees(th_plan - self.task.window_angle(self.session.sim))
+        if lag < 0.0:  # the sash runs ahead of the plan: stop pushing, the pose target holds it back
+            self._force = lo
+            return 0.0
+        if lag > LAG_DEG:
+            self._force += FORCE_RATE * self._dt
+        elif lag < 0.5:
+            self._force -= FORCE_RATE * self._dt
+        self._force = min(max(self._force, lo), hi)
+        return self._force
+
     # ------------------------------------------------------------------ planning
     def _plan_grasp_and_pull(self) -> None:
         start = self._measured()
@@ -156,9 +211,15 @@ class OpenWindowExpert(Expert):
         dist = float(np.linalg.norm(above[0] - start[0]))
         th1 = math.radians(self.pull_deg)
 
+        sim = self.session.sim
+        max_lead = math.radians(MAX_LEAD_DEG)
+
         def pull(s: float) -> Pose:
-            th = th1 * s
-            w = np.concatenate([-PULL_FORCE * self._tangent(th) * min(1.0, 4 * s), np.zeros(3)])
+            th_m = self._angle(sim, math.inf)
+            f = self._adapt(th1 * s, PULL_FORCE, PULL_FORCE_MAX)
+            self.max_pull_force = max(self.max_pull_force, f)
+            th = min(th1 * s, th_m + max_lead)
+            w = np.concatenate([-f * self._tangent(th) * min(1.0, 4 * s), np.zeros(3)])
             return self._handle(th), _quat(self._yaw(th), self.tilt), 0.0, w
 
         self._segments = [
@@ -170,7 +231,8 @@ class OpenWindowExpert(Expert):
         ]
 
     def _plan_release_and_push(self) -> None:
-        th = self.task.window_angle(self.session.sim)
+        th = self._angle(self.session.sim, math.radians(self.pull_deg))
+        self.pull_reached_deg = math.degrees(self.task.window_angle(self.session.sim))
         zero = np.zeros(6)
         q_th = _quat(self._yaw(th), self.tilt)
         hold = (self._handle(th), q_th, 0.0, zero)
@@ -182,17 +244,20 @@ class OpenWindowExpert(Expert):
         z_push = top - PUSH_Z_BELOW_TOP
         over = (self.task.sash_point(th, u_clear, self.push_r, top + LIFT), q_th, 0.0, zero)
         down = (self.task.sash_point(th, u_clear, self.push_r, z_push), q_th, 0.0, zero)
-        touch = (self.task.sash_point(th, u_touch - PRESS, self.push_r, z_push), q_th, 0.0, zero)
+        touch = (self.task.sash_point(th, u_touch - self.press, self.push_r, z_push), q_th, 0.0, zero)
         th_goal = math.radians(self.push_deg)
         th_start = th
         max_lead = math.radians(MAX_LEAD_DEG)
         sim = self.session.sim
 
         def push(s: float) -> Pose:
-            th_m = self.task.window_angle(sim)
-            th_t = min(th_start + (th_goal - th_start) * _minjerk(s), th_m + max_lead)
-            w = np.concatenate([-PUSH_FORCE * self._tangent(th_t) * min(1.0, 4 * s), np.zeros(3)])
-            pos = self.task.sash_point(th_t, u_touch - PRESS, self.push_r, z_push)
+            th_m = self._angle(sim, math.inf)
+            th_plan = th_start + (th_goal - th_start) * _minjerk(s)
+            f = self._adapt(th_plan, PUSH_FORCE, PUSH_FORCE_MAX)
+            self.max_push_force = max(self.max_push_force, f)
+            th_t = min(th_plan, th_m + max_lead)
+            w = np.concatenate([-f * self._tangent(th_t) * min(1.0, 4 * s), np.zeros(3)])
+            pos = self.task.sash_point(th_t, u_touch - self.press, self.push_r, z_push)
             return pos, _quat(self._yaw(th_t), self.tilt), 0.0, w
 
         arc = (th_goal - th) * self.push_r
@@ -207,7 +272,7 @@ class OpenWindowExpert(Expert):
         ]
 
     def _plan_retreat(self) -> None:
-        th = self.task.window_angle(self.session.sim)
+        th = self._angle(self.session.sim, math.radians(self.push_deg))
         zero = np.zeros(6)
         q_th = _quat(self._yaw(th), self.tilt)
         top = self.p["sash_top_z"]
@@ -226,23 +291,33 @@ class OpenWindowExpert(Expert):
         ]
 
     # ------------------------------------------------------------------ acting
+    def _lagging(self, seg: _Segment) -> bool:
+        """A pull / push whose planned time is over but whose sash still lags its goal (and has time left)."""
+        if self.blind or seg.name not in ("pull", "push") or self._extra >= EXTRA_S:
+            return False
+        goal = self.pull_deg if seg.name == "pull" else self.push_deg
+        return math.degrees(self.task.window_angle(self.session.sim)) < goal - LAG_DEG
+
     def act(self, session: SimSession) -> np.ndarray:
         self._t_seg += 1.0 / session.config.fps
-        while self._segments and self._t_seg >= self._segments[0].duration:
-            seg = self._segments[0]
-            if len(self._segments) == 1:
-                break
-            self._t_seg -= seg.duration
+        while len(self._segments) > 1 and self._t_seg >= self._segments[0].duration:
+            self._t_seg -= self._segments[0].duration
             self._segments.pop(0)
         seg = self._segments[0]
         s = min(1.0, self._t_seg / seg.duration) if seg.duration > 0 else 1.0
+        # A pull / push whose sash still lags its goal keeps going (at the goal, within the lead limit).
+        held = s >= 1.0 and self._lagging(seg)
+        if held:
+            self._extra += self._dt
         pos, quat, grip, wrench = seg.fn(_minjerk(s) if seg.shape else s)
-        if s >= 1.0 and len(self._segments) == 1:
+        if s >= 1.0 and len(self._segments) == 1 and not held:
             self._advance_stage()
         return action_from_pose(pos, quat, grip, wrench)
 
     def _advance_stage(self) -> None:
         self._t_seg = 0.0
+        self._extra = 0.0
+        self._force = PUSH_FORCE
         self._stage += 1
         if self._stage == 1:
             self._plan_release_and_push()

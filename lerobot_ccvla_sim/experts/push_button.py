@@ -12,10 +12,11 @@ Phases (one action per policy step, 1/fps s):
 3. ``press``: *seat* for ``T_SEAT`` (1.2 s): the pose target goes to 1 mm below the contact height and the
    action's wrench ramps fz to ``F_SEAT`` = 12 N (``fz > 0`` = the button pushes up on the tool), so the
    force-demanded z axis of the "variable" mode softens to K_min = 400 N/m before the target moves on; then
-   *push*: the pose target moves to ``PRESS_BELOW_LATCH`` (1.5 mm) below the latch depth and fz ramps at
-   6–10 N/s (operator-like) up to ``F_press`` (27–33 N). The feed-forward is required: with F_d = 0 the
-   demanded axis would not soften, and at K_min the spring term K·Δx (≈2.6 N) could never reach the ≈23 N
-   latch force.
+   *push*: the pose target moves to ``PRESS_BELOW_LATCH`` (1.5 mm) below the *nominal* latch depth and fz
+   ramps at 6–10 N/s (operator-like) until the click, at most to ``F_MAX`` = 45 N (``press_force`` overrides
+   the ceiling): the press is force-driven, so a latch the cameras cannot see (the hidden variation: 3–9.5 mm,
+   15–35 N) clicks whenever the ramp reaches it. The feed-forward is required: with F_d = 0 the demanded axis
+   would not soften, and at K_min the spring term K·Δx (≈2.6 N) could never reach the ≈23 N latch force.
    Click detection (armed once the commanded fz ≥ ``ARM_FORCE`` = 16 N): with ``M`` the running maximum of
    the measured fz (the newest block mean of the session's wrench history and its filtered current wrench,
    read once per policy step), the click is the first step at which the newest block mean falls
@@ -23,11 +24,17 @@ Phases (one action per policy step, 1/fps s):
    spring force collapses from ≈23 N to ≈2–4 N for ≈40 ms while the cap travels to its hard stop, and the
    slow ramp keeps the force after the hard stop (≈F_d) from masking that dip in the 0.1 s block mean.
    Before the latch the measured force only rises (worst pre-latch dip below ``M`` over 120 seeded episodes:
-   0.8 N). Without a click for ``PRESS_TIMEOUT`` (5 s) the expert withdraws anyway.
+   0.8 N). A latch right at the end of the stroke (the hidden variation's stiff catch 0.3 mm behind it)
+   gives only a ≈20 ms dip, so the click also counts when the press *stops yielding*: over the last two
+   policy steps the block-mean force rose ≥ ``YIELD_MIN_DF`` (1 N) while the TCP sank less than
+   ΔF / ``YIELD_STIFFNESS`` (20 N/mm; the unlatched springs yield at ≤ 9 N/mm, the catch through the pads and
+   servo at ≈ 40 N/mm). Without a click for ``PRESS_TIMEOUT`` (8 s) the expert withdraws anyway.
 4. ``release``: F_d drops to 0 and the pose target is the measured pose for 0.2–0.4 s (operator's dwell).
 5. ``withdraw``: min-jerk up to 5–7 cm above the cap (> the task's 3 cm success clearance); then hold.
 
 :attr:`PushButtonExpert.click_step` (1-based policy step at which the click was detected, or ``None``),
+:attr:`PushButtonExpert.click_kind` (``"drop"`` or ``"bottom"``), :attr:`PushButtonExpert.click_depth` (m,
+TCP below the cap-contact height then), :attr:`PushButtonExpert.press_start_step`,
 :attr:`PushButtonExpert.timed_out` and :attr:`PushButtonExpert.press_log` (per press step: step, newest block
 mean fz, filtered fz, previous and new commanded fz, N) report how the press went.
 """
@@ -43,11 +50,14 @@ from lerobot_ccvla_sim.session import SimSession, action_from_pose
 AIM_NOISE = 0.003  # m, max lateral aim error per axis
 PRESS_BELOW_LATCH = 0.0015  # m, pose target below the latch depth
 ARM_FORCE = 16.0  # N, commanded fz above which click detection is armed
+F_MAX = 45.0  # N, the push ramp's ceiling (above the strongest hidden latch, below the 75 N stop)
+YIELD_STIFFNESS = 20_000.0  # N/m: a press that stiffens beyond this has bottomed out (the click happened)
+YIELD_MIN_DF = 1.0  # N, least force rise over the stiffness window for the bottom-out test
 F_SEAT = 12.0  # N, feed-forward while seating on the cap
 T_SEAT = 1.2  # s, seating time before the push ramp (the demanded axis reaches K_min first)
 DROP_BLOCK = 2.0  # N, block-mean drop below the running max that counts as the click
 DROP_NOW = 5.0  # N, filtered-wrench drop below the running max that counts as the click
-PRESS_TIMEOUT = 5.0  # s in the press phase before withdrawing without a click
+PRESS_TIMEOUT = 8.0  # s in the press phase before withdrawing without a click
 
 
 def _minjerk(s: float) -> float:
@@ -79,15 +89,19 @@ class PushButtonExpert(Expert):
         self._armed = False
         xy = p["housing_pos"][:2] + n * rng.uniform(-AIM_NOISE, AIM_NOISE, 2)
         self._z_touch = p["cap_top_z"] + p["pad_tip"]  # TCP height where the pad tips touch the cap
-        self._z_press = self._z_touch - p["latch_depth"] - PRESS_BELOW_LATCH
         z_hover = self._z_touch + 0.02 + n * rng.uniform(0.0, 0.02)
         self._z_pre = self._z_touch + 0.002
         self._z_up = p["cap_top_z"] + 0.05 + n * rng.uniform(0.0, 0.02)
         self._quat = action_rotvec_to_quat(n * rng.normal(0.0, 0.01, 3))
-        self._force = self.press_force if self.press_force is not None else 30.0 + n * rng.uniform(-3.0, 3.0)
+        self._z_press = self._z_touch - p["latch_depth"] - PRESS_BELOW_LATCH  # the nominal latch depth
+        self._force = self.press_force if self.press_force is not None else F_MAX
         self._rate = 8.0 * (1.0 + n * rng.uniform(-0.25, 0.25))  # N/s, push ramp
         self._fd_prev = 0.0
+        self._yield_hist: list[tuple[float, float]] = []  # (block-mean fz N, TCP z m) per armed press step
         self.press_log: list[tuple] = []
+        self.press_start_step: int | None = None
+        self.click_depth = float("nan")  # m, TCP below the contact height when the click was detected
+        self.click_kind = ""  # "drop" (the force fell) or "bottom" (the press stopped yielding)
         self._dwell = 0.3 + n * rng.uniform(-0.1, 0.1)
         speed = 0.10 * (1.0 + n * rng.uniform(-0.3, 0.3))  # m/s, approach
         v_desc = 0.02 * (1.0 + n * rng.uniform(-0.25, 0.5))  # m/s, final descent
@@ -145,15 +159,33 @@ class PushButtonExpert(Expert):
             return self._action(self._up_from + s * (goal - self._up_from), self._quat)
         return self._action(np.array([self._hover[0], self._hover[1], self._z_up]), self._quat)
 
+    def _clicked(self, session: SimSession) -> str:
+        """Click test on what was measured during the previous action: "drop", "bottom" or ""."""
+        block = float(session.wrench_history()[-1, 2])
+        now = float(session.current_wrench()[2])
+        if block <= self._fmax - DROP_BLOCK or now <= self._fmax - DROP_NOW:
+            return "drop"
+        self._fmax = max(self._fmax, block, now)
+        h = self._yield_hist
+        h.append((block, float(session.sim.tcp_pose()[0][2])))
+        if len(h) >= 3:
+            df = h[-1][0] - h[-3][0]
+            dz = h[-3][1] - h[-1][1]
+            if df >= YIELD_MIN_DF and dz * YIELD_STIFFNESS <= df:
+                return "bottom"
+        return ""
+
     def _press(self, session: SimSession, t: float) -> np.ndarray:
         # Decide on what was measured during the previous action before commanding the next one.
+        if self.press_start_step is None:
+            self.press_start_step = self._step
         if self._armed:
-            block = float(session.wrench_history()[-1, 2])
-            now = float(session.current_wrench()[2])
-            if block <= self._fmax - DROP_BLOCK or now <= self._fmax - DROP_NOW:
+            kind = self._clicked(session)
+            if kind:
                 self.click_step = self._step
+                self.click_kind = kind
+                self.click_depth = self._z_touch - float(session.sim.tcp_pose()[0][2])
                 return self._release(session)
-            self._fmax = max(self._fmax, block, now)
         if t > PRESS_TIMEOUT:
             self.timed_out = True
             return self._release(session)

@@ -4,11 +4,23 @@ A task adds its objects to the MjSpec before compilation (:meth:`Task.build`), r
 compilation (:meth:`Task.bind`), randomises its scene from a seeded generator (:meth:`Task.reset`), runs a
 500 Hz hook inside the control loop (:meth:`Task.on_control_step`: ink wear, button latch, ...), and reports
 success, metrics and privileged state (for scripted experts only; never in observations).
+
+Physics variation (``physics_variation``, accepted by :func:`make_task`, ``--env.physics_variation`` and
+``--robot.physics_variation``):
+
+* ``"none"`` (default): today's conditions, every physical parameter at its documented nominal value;
+* ``"hidden"``: each reset additionally draws *hidden* physical parameters (latch depth/force, a socket offset
+  behind its visible markers, board height/stiffness, hinge friction; ranges in each task's docstring) that
+  the cameras do not resolve at 96 × 96. They are drawn from the reset generator *after* every visible
+  quantity, so a seed gives the same visible scene under both settings. They are reported by
+  :meth:`Task.hidden_parameters` (ground truth for tests, metrics and logs) and never in
+  :meth:`Task.privileged_state`, so a scripted expert has to sense them through the wrench.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -43,13 +55,33 @@ class TaskInfo:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
+PHYSICS_VARIATIONS = ("none", "hidden")
+
+
+def check_physics_variation(value: str) -> str:
+    """Validate a ``physics_variation`` value (``"none"`` or ``"hidden"``) and return it."""
+    if value not in PHYSICS_VARIATIONS:
+        raise ValueError(f"physics_variation must be one of {PHYSICS_VARIATIONS}, got {value!r}")
+    return value
+
+
 class Task(ABC):
-    """One contact-rich task condition. Subclasses set :attr:`info` and implement the hooks."""
+    """One contact-rich task condition. Subclasses set :attr:`info` and implement the hooks.
+
+    ``physics_variation``: ``"none"`` (nominal physics) or ``"hidden"`` (hidden per-episode physical
+    parameters; see the module docstring).
+    """
 
     info: TaskInfo
 
-    def __init__(self, variant: str = "base") -> None:
+    def __init__(self, variant: str = "base", physics_variation: str = "none") -> None:
         self.variant = variant
+        self.physics_variation = check_physics_variation(physics_variation)
+
+    @property
+    def hidden(self) -> bool:
+        """Whether hidden physical parameters are drawn at every reset."""
+        return self.physics_variation == "hidden"
 
     @abstractmethod
     def build(self, spec: mujoco.MjSpec) -> None:
@@ -62,8 +94,9 @@ class Task(ABC):
     def reset(self, sim: UR5eSim, rng: np.random.Generator) -> TaskReset:
         """Randomise the scene (object poses, marks) and return the arm's start configuration."""
 
-    def on_control_step(self, sim: UR5eSim, wrench: np.ndarray) -> None:  # noqa: B027 - optional hook
-        """Called after every 500 Hz physics step with the measured wrench (6,) (schema convention).
+    def on_control_step(self, sim: UR5eSim, wrench: Sequence[float]) -> None:  # noqa: B027 - optional hook
+        """Called after every 500 Hz physics step with the measured wrench, 6 floats (schema convention; a
+        list on the session's hot path, not an array).
 
         Keep it cheap: it runs 500 times per sim second.
         """
@@ -81,6 +114,13 @@ class Task(ABC):
 
     def privileged_state(self) -> dict[str, Any]:
         """Ground-truth state for scripted experts (object poses, ...)."""
+        return {}
+
+    def hidden_parameters(self) -> dict[str, float]:
+        """The current episode's hidden physical parameters (SI units; nominal values under ``"none"``).
+
+        Ground truth for tests, metrics and logs only: experts and policies must not read it.
+        """
         return {}
 
 
@@ -103,10 +143,16 @@ def canonical_task_id(name: str) -> str:
     return _ALIASES[key]
 
 
-def make_task(name: str) -> Task:
-    """Instantiate a registered task condition by (canonical or alias) name."""
+def make_task(name: str, physics_variation: str = "none", **kwargs: Any) -> Task:
+    """Instantiate a registered task condition by (canonical or alias) name.
+
+    ``physics_variation``: ``"none"`` (today's conditions) or ``"hidden"`` (see the module docstring);
+    ``kwargs`` go to the task's constructor.
+    """
     cls, variant = _REGISTRY[canonical_task_id(name)]
-    return cls(variant=variant)
+    if check_physics_variation(physics_variation) != "none":
+        kwargs["physics_variation"] = physics_variation
+    return cls(variant=variant, **kwargs)
 
 
 def available_tasks() -> list[str]:

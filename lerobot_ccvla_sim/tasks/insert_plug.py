@@ -40,6 +40,18 @@ For every pin i, with ``e_i`` its hole's entrance (centre of the hole on the fac
 normal: the pin tip's depth ``(e_i − tip_i)·n ≥ SUCCESS_DEPTH`` (15 mm of the 19 mm pin) **and** its
 lateral distance from the hole axis ``≤ CLEARANCE + 0.5 mm``. The session adds "no protective stop".
 
+Hidden physics variation (``physics_variation="hidden"``)
+---------------------------------------------------------
+Every collision geom of the socket (insert boxes, panel, the stop plane) and the hole sites that define
+success live in a child body ``pi_socket_phys`` of the visible socket; what the cameras render are visual
+copies (contype 0) in ``pi_socket`` itself, and the collision copies are in the unrendered geom group 3. Under
+``"none"`` the two coincide. Under ``"hidden"`` each reset draws, after every visible quantity, an offset of
+the physical socket in the socket frame: length ~ U[3, 4.5] mm (``HIDDEN_OFFSET_RANGE``), direction ~ U[0, 2π)
+(:meth:`InsertPlugTask.hidden_parameters`). The images (and :meth:`InsertPlugTask.privileged_state`, which
+reports the *visible* socket) are unchanged, i.e. the camera-visible socket/markers are off the real holes
+by more than the rounded pin tips can guide in: a position-controlled straight descent onto the visible
+holes jams (protective stop), while the force expert's spiral search finds the real ones.
+
 Variants (start poses; the plug always starts tool-down, yawed near the socket's yaw)
 -----------------------------------------------------------------------------------
 * ``"base"`` (PI-base): pin tips 8-11 cm above the face, the hole pattern 3.5-6 cm away laterally on the
@@ -93,6 +105,8 @@ START = {  # per variant: pin-tip height above the face (m), lateral offset sock
     "pro": {"gap": (0.02, 0.032), "dx": (0.012, 0.025), "dy": (-0.01, 0.01), "yaw": math.radians(3.0)},
 }
 BIT_PIN, BIT_SOCKET, BIT_STOP = 4, 4, 8
+GROUP_PHYSICAL = 3  # geom group of the socket's collision geoms: not rendered (the visual copies are)
+HIDDEN_OFFSET_RANGE = (0.003, 0.0045)  # m, magnitude of the hidden physical-socket offset (random direction)
 
 
 def hole_layout() -> list[tuple[float, float, float]]:
@@ -131,10 +145,10 @@ def face_boxes(half: tuple[float, float], holes: list[tuple[float, float, float]
 class InsertPlugTask(Task):
     """PI-base / PI-pro. ``variant`` is ``"base"`` or ``"pro"``; see the module docstring."""
 
-    def __init__(self, variant: str = "base") -> None:
+    def __init__(self, variant: str = "base", physics_variation: str = "none") -> None:
         if variant not in START:
             raise ValueError(f"PI variant must be one of {sorted(START)}, got {variant!r}")
-        super().__init__(variant)
+        super().__init__(variant, physics_variation)
         self.info = TaskInfo(
             task_id=f"pi_{variant}",
             family="pi",
@@ -163,24 +177,30 @@ class InsertPlugTask(Task):
             contype=0,
             conaffinity=0,
         )
+        # The visible socket (what the cameras see; its pose is what the privileged state reports) and,
+        # inside it, the physical socket (every collision geom and the hole sites that define success),
+        # offset from it by the hidden socket offset (zero under physics_variation="none").
         sock = world.add_body(name="pi_socket", pos=[cx, cy, FACE_Z])
+        phys = sock.add_body(name="pi_socket_phys", pos=[0, 0, 0])
         self._socket_body_name = "pi_socket"
         solid = dict(
-            contype=0, conaffinity=BIT_SOCKET, solref=list(RIGID_SOLREF), friction=list(FRICTION), condim=3
+            contype=0,
+            conaffinity=BIT_SOCKET,
+            solref=list(RIGID_SOLREF),
+            friction=list(FRICTION),
+            condim=3,
+            group=GROUP_PHYSICAL,
         )
+        visual = dict(contype=0, conaffinity=0)
         holes = hole_layout()
         self._face_names = []
+        self._visual_face_names = []
         for k, (bx, by, hx, hy) in enumerate(face_boxes(INSERT_HALF, holes)):
-            name = f"pi_face_{k}"
-            sock.add_geom(
-                name=name,
-                type=box,
-                pos=[bx, by, -HOLE_DEPTH / 2],
-                size=[hx, hy, HOLE_DEPTH / 2],
-                rgba=[0.12, 0.12, 0.14, 1],
-                **solid,
-            )
-            self._face_names.append(name)
+            box_kw = dict(type=box, pos=[bx, by, -HOLE_DEPTH / 2], size=[hx, hy, HOLE_DEPTH / 2])
+            phys.add_geom(name=f"pi_face_{k}", rgba=[0.12, 0.12, 0.14, 1], **box_kw, **solid)
+            sock.add_geom(name=f"pi_face_vis_{k}", rgba=[0.12, 0.12, 0.14, 1], **box_kw, **visual)
+            self._face_names.append(f"pi_face_{k}")
+            self._visual_face_names.append(f"pi_face_vis_{k}")
         for i, (hx, hy, h) in enumerate(holes):
             sock.add_geom(
                 name=f"pi_hole_floor_{i}",
@@ -188,11 +208,11 @@ class InsertPlugTask(Task):
                 pos=[hx, hy, -HOLE_DEPTH - 0.001],
                 size=[h, h, 0.001],
                 rgba=[0.02, 0.02, 0.02, 1],
-                contype=0,
-                conaffinity=0,
+                **visual,
             )
-            sock.add_site(name=f"pi_hole_{i}_entrance", pos=[hx, hy, 0.0], size=[0.001] * 3, group=4)
-            sock.add_site(name=f"pi_hole_{i}_rear", pos=[hx, hy, -HOLE_DEPTH], size=[0.001] * 3, group=4)
+            phys.add_site(name=f"pi_hole_{i}_entrance", pos=[hx, hy, 0.0], size=[0.001] * 3, group=4)
+            phys.add_site(name=f"pi_hole_{i}_rear", pos=[hx, hy, -HOLE_DEPTH], size=[0.001] * 3, group=4)
+            sock.add_site(name=f"pi_hole_{i}_visible", pos=[hx, hy, 0.0], size=[0.001] * 3, group=4)
         # charging panel: a frame of four boxes around the insert, flush with the face
         px, py = PANEL_HALF
         ix, iy = INSERT_HALF
@@ -203,15 +223,10 @@ class InsertPlugTask(Task):
             (-(px + ix) / 2, 0.0, (px - ix) / 2, iy),
         ]
         for k, (bx, by, hx, hy) in enumerate(frame):
-            sock.add_geom(
-                name=f"pi_panel_{k}",
-                type=box,
-                pos=[bx, by, -0.002],
-                size=[hx, hy, 0.002],
-                rgba=[0.85, 0.86, 0.88, 1],
-                **solid,
-            )
-        sock.add_geom(
+            box_kw = dict(type=box, pos=[bx, by, -0.002], size=[hx, hy, 0.002])
+            phys.add_geom(name=f"pi_panel_{k}", rgba=[0.85, 0.86, 0.88, 1], **box_kw, **solid)
+            sock.add_geom(name=f"pi_panel_vis_{k}", rgba=[0.85, 0.86, 0.88, 1], **box_kw, **visual)
+        phys.add_geom(
             name="pi_stop_plane",
             type=box,
             pos=[0, 0, -0.0005],
@@ -285,10 +300,13 @@ class InsertPlugTask(Task):
         self._ped_bid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "pi_pedestal")
         self._tip_sids = np.array([sid(f"pi_pin_{i}_tip") for i in range(len(PINS))])
         self._ent_sids = np.array([sid(f"pi_hole_{i}_entrance") for i in range(len(PINS))])
+        self._vis_sids = np.array([sid(f"pi_hole_{i}_visible") for i in range(len(PINS))])
+        self._phys_bid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "pi_socket_phys")
         self._pin_gids = np.array([gid(f"pi_pin_{i}") for i in range(len(PINS))])
         self._socket_gids = frozenset(
-            [gid(n) for n in self._face_names] + [gid(f"pi_hole_floor_{i}") for i in range(len(PINS))]
+            [gid(n) for n in self._visual_face_names] + [gid(f"pi_hole_floor_{i}") for i in range(len(PINS))]
         )
+        self.socket_offset = np.zeros(2)
         self._data = sim.data
 
     # ------------------------------------------------------------------ episode
@@ -309,7 +327,21 @@ class InsertPlugTask(Task):
         tcp_xy = self.socket_xy - off_tool[0] * tool_x - off_tool[1] * tool_y
         tcp_z = FACE_Z + TIP_OFFSET + rng.uniform(*s["gap"])
         q = sim.ik(np.array([tcp_xy[0], tcp_xy[1], tcp_z]), action_rotvec_to_quat(np.array([0.0, 0.0, yaw])))
+        self.socket_offset = np.zeros(2)
+        if self.hidden:  # drawn after every visible quantity: the same seed gives the same visible scene
+            ang = float(rng.uniform(0.0, 2 * math.pi))
+            r = float(rng.uniform(*HIDDEN_OFFSET_RANGE))
+            self.socket_offset = r * np.array([math.cos(ang), math.sin(ang)])
+        m.body_pos[self._phys_bid] = [*self.socket_offset, 0.0]
         return TaskReset(arm_q=q, gripper_width=GRIP_WIDTH)
+
+    def hidden_parameters(self) -> dict[str, float]:
+        """The physical socket's offset from the visible one, in the socket frame (m), and its length (m)."""
+        return {
+            "socket_offset_x": float(self.socket_offset[0]),
+            "socket_offset_y": float(self.socket_offset[1]),
+            "socket_offset": float(np.hypot(*self.socket_offset)),
+        }
 
     def _reset_metrics(self) -> None:
         self._tick = 0
@@ -339,7 +371,8 @@ class InsertPlugTask(Task):
         return np.hypot(diff[:, 0], diff[:, 1])
 
     def socket_geom_ids(self) -> frozenset[int]:
-        """Geom ids that make up the socket proper (insert boxes and hole floors), e.g. for segmentation."""
+        """Geom ids of the socket the cameras see (the visual insert boxes and hole floors), e.g. for
+        segmentation. The collision copies (group ``GROUP_PHYSICAL``) are never rendered."""
         return self._socket_gids
 
     # ------------------------------------------------------------------ outcome
@@ -358,6 +391,10 @@ class InsertPlugTask(Task):
         }
 
     def privileged_state(self) -> dict[str, Any]:
+        """Ground truth for scripted experts, as the cameras place it: the visible socket's face centre
+        (3,) m, yaw (rad) and quaternion (base frame), its hole entrances (3, 3) m, the pin tips (3, 3) m and
+        the plug/socket dimensions (m). Under the hidden variation the physical holes sit
+        :meth:`hidden_parameters` away from ``hole_positions``; that offset is deliberately not included."""
         d = self._data
         yaw = self.socket_yaw
         return {
@@ -365,7 +402,7 @@ class InsertPlugTask(Task):
             "socket_yaw": yaw,
             "socket_quat": np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]),
             "face_normal": np.array([0.0, 0.0, 1.0]),
-            "hole_positions": d.site_xpos[self._ent_sids].copy(),
+            "hole_positions": d.site_xpos[self._vis_sids].copy(),
             "pin_tips": d.site_xpos[self._tip_sids].copy(),
             "pin_radii": np.array([p[2] for p in PINS]),
             "clearance": CLEARANCE,

@@ -44,6 +44,11 @@ force limit is 40 N). Pad friction holds the bar vertically; the pull itself is 
 Randomised at reset (from the reset rng): the hinge position (±2.5 cm in x and y), the frame yaw
 (±4°), and the arm's start pose (TCP ±3 cm, ±2 cm height, small tilt).
 
+Hidden physics variation (``physics_variation="hidden"``): each reset draws, after every visible quantity,
+the hinge's dry friction ``frictionloss`` ~ U[1, 4] N·m (``HIDDEN_FRICTIONLOSS``; nominal 2 N·m, i.e. about
+5–21 N at the handle and 3.4–14 N at the push radius), invisible by construction
+(:meth:`OpenWindowTask.hidden_parameters`).
+
 Success rules
 -------------
 * ``window_angle`` = θ in degrees (hinge qpos).
@@ -96,6 +101,7 @@ HINGE_DAMPING = 1.0  # N·m·s/rad
 HINGE_FRICTIONLOSS = 2.0  # N·m
 HINGE_ARMATURE = 0.01  # kg·m²
 HINGE_RANGE_DEG = 100.0
+HIDDEN_FRICTIONLOSS = (1.0, 4.0)  # N·m, uniform range of the hidden hinge friction (hidden variation)
 # --- success
 OW1_DEG = 25.0
 OW2_DEG = 80.0
@@ -105,10 +111,10 @@ RIGID = (0.005, 1.0)
 class OpenWindowTask(Task):
     """OW-base: a hinged casement window with an upright handle; see the module docstring."""
 
-    def __init__(self, variant: str = "base") -> None:
+    def __init__(self, variant: str = "base", physics_variation: str = "none") -> None:
         if variant != "base":
             raise ValueError(f"OW variant must be 'base', got {variant!r}")
-        super().__init__(variant)
+        super().__init__(variant, physics_variation)
         self.info = TaskInfo(
             task_id="ow_base",
             family="ow",
@@ -119,6 +125,7 @@ class OpenWindowTask(Task):
         )
         self.hinge_xy = np.array(HINGE_XY, dtype=float)
         self.frame_yaw = 0.0
+        self.hinge_friction = HINGE_FRICTIONLOSS
         self._reset_metrics()
 
     # ------------------------------------------------------------------ scene
@@ -284,8 +291,16 @@ class OpenWindowTask(Task):
             [-0.03, -0.03, -0.02], [0.03, 0.03, 0.02]
         )
         q = sim.ik(start, action_rotvec_to_quat(rng.normal(0.0, 0.02, 3)))
+        self.hinge_friction = HINGE_FRICTIONLOSS
+        if self.hidden:  # drawn after every visible quantity: the same seed gives the same visible scene
+            self.hinge_friction = float(rng.uniform(*HIDDEN_FRICTIONLOSS))
+        m.dof_frictionloss[self._dadr] = self.hinge_friction
         # The sim's reset (called by the session right after this) zeroes qpos: the window starts closed.
         return TaskReset(arm_q=q, gripper_width=0.07)
+
+    def hidden_parameters(self) -> dict[str, float]:
+        """The hinge's dry friction this episode (``frictionloss``, N·m)."""
+        return {"hinge_friction": float(self.hinge_friction)}
 
     def _reset_metrics(self) -> None:
         self._angle_now = 0.0

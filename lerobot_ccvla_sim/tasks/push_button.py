@@ -36,6 +36,25 @@ would give 0.6–0.9 px), mean |Δ| < 0.25 grey levels and at most 8 pixels (of 
 difference exceeds 24 levels (sub-pixel silhouette-edge flips of the aliased render; measured 0–6), while a
 1 cm sideways shift of the button (positive control) changes at least 3× as many pixels.
 
+Hidden physics variation (``physics_variation="hidden"``; ``"none"`` keeps the nominal button above). Each
+reset draws, after every visible quantity (:class:`ButtonMechanism`,
+:meth:`PushButtonTask.hidden_parameters`):
+
+* latch depth ``d_L`` ~ U[3, 9.5] mm (``HIDDEN_LATCH_DEPTH``) and latch force ``F_L`` ~ U[15, 35] N
+  (``HIDDEN_LATCH_FORCE``): the spring keeps its 8 N preload and gets the rate ``(F_L − 8 N) / d_L``
+  (0.7–9 N/mm), so it reaches ``F_L`` exactly at ``d_L``;
+* the hard stop sits ``HIDDEN_OVERTRAVEL`` = 0.3 mm behind the latch (an e-stop latches at the end of its
+  stroke), and once the catch is engaged the end stops are ``HIDDEN_CATCH_STIFFENING`` = 30× stiffer
+  (:class:`ButtonMechanism`; the rest position before the latch is unchanged);
+* the preload, the rest position, the latched hold depth (2.5 mm) and everything visible stay as above, so
+  the images at reset are pixel-identical to the nominal button's and the latched cap looks the same.
+
+Deep latches (beyond the 8 mm ``CAP_GAP``) let the mushroom head sink up to 1.8 mm into the collar while it is
+held down (visual only: the cap never collides with its housing, and the gripper hides the spot). Why this
+decides: a force-controlled press ramps until the click whatever the latch, while a position-controlled
+replay of the average press depth either stops short of the latch or drives into the stiff catch and trips the
+75 N protective stop (:mod:`lerobot_ccvla_sim.experts.blind`).
+
 Success rule (:meth:`PushButtonTask.is_success`): latched AND the TCP is at least ``WITHDRAW_CLEARANCE``
 (3 cm) above the cap's *rest* top face (the closed finger pads, which reach 15 mm past the TCP, are then
 ≥ 15 mm clear) AND no protective stop (the session adds the last).
@@ -48,6 +67,7 @@ false press), ``withdraw_height`` (m, TCP height above the cap's rest top at the
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import mujoco
@@ -78,19 +98,46 @@ LATCHED_K = 400.0  # N/m
 CAP_DAMPING = 2.0  # N·s/m
 CAP_ARMATURE = 0.02  # kg
 LIMIT_SOLREF = (0.004, 1.0)
+HIDDEN_LATCH_DEPTH = (0.003, 0.0095)  # m, uniform range of the hidden latch depth
+HIDDEN_LATCH_FORCE = (15.0, 35.0)  # N, uniform range of the hidden spring force at the latch
+HIDDEN_OVERTRAVEL = 0.0003  # m, hidden condition: the hard stop sits this far behind the latch
+HIDDEN_CATCH_STIFFENING = 30.0  # hidden condition: end-stop stiffness factor once the catch is engaged
 WITHDRAW_CLEARANCE = 0.03  # m, TCP above the cap's rest top face for success
 PAD_TIP = 0.015  # m, closed finger pads reach this far past the TCP along the tool axis (sim_core)
 CAP_TOP_ABOVE_HOUSING = CAP_GAP + 2 * CAP_HALF_H  # m, cap top above the housing top at rest (0.020)
 
 
+@dataclass
+class ButtonMechanism:
+    """The cap's mechanical parameters for one episode (SI units; defaults = the nominal button).
+
+    ``latch_depth`` (m) and ``latch_force`` (N, the spring force there) set the spring: stiffness
+    ``(latch_force − PRELOAD_N) / latch_depth`` with the preload fixed; ``travel`` (m) is the hard stop;
+    ``catch_stiffening`` (≥ 1) multiplies the end stops' stiffness once the catch is engaged (it divides the
+    dof's constraint inverse weight ``dof_invweight0``, which scales MuJoCo's soft-constraint impedance; the
+    solref time constant itself cannot go below 2 timesteps).
+    """
+
+    latch_depth: float = LATCH_DEPTH
+    latch_force: float = PRELOAD_N + SPRING_K * LATCH_DEPTH
+    travel: float = TRAVEL
+    catch_stiffening: float = 1.0
+
+    @property
+    def spring_k(self) -> float:
+        """Spring rate before the latch (N/m)."""
+        return (self.latch_force - PRELOAD_N) / self.latch_depth
+
+
 class PushButtonTask(Task):
     """PB-base / PB-OOD. ``variant`` is ``"base"`` or ``"ood"``; see the module docstring."""
 
-    def __init__(self, variant: str = "base") -> None:
+    def __init__(self, variant: str = "base", physics_variation: str = "none") -> None:
         if variant not in HOUSING_TOP_Z:
             raise ValueError(f"PB variant must be one of {sorted(HOUSING_TOP_Z)}, got {variant!r}")
-        super().__init__(variant)
+        super().__init__(variant, physics_variation)
         self.housing_top_z = HOUSING_TOP_Z[variant]
+        self.mechanism = ButtonMechanism()
         self.info = TaskInfo(
             task_id=f"pb_{variant}",
             family="pb",
@@ -203,22 +250,35 @@ class PushButtonTask(Task):
         self._tool_gids = frozenset(sim.tool_geom_ids())
         self._cforce = np.zeros(6)
         self._sim = sim
+        self._invweight0 = float(m.dof_invweight0[self._dadr])
         self._restore_spring(m)
 
     def _restore_spring(self, m: mujoco.MjModel) -> None:
-        m.jnt_range[self._jid] = (0.0, TRAVEL)
-        m.jnt_stiffness[self._jid] = SPRING_K
-        m.qpos_spring[self._qadr] = -PRELOAD_N / SPRING_K
+        mech = self.mechanism
+        k = mech.spring_k
+        m.jnt_range[self._jid] = (0.0, mech.travel)
+        m.jnt_stiffness[self._jid] = k
+        m.qpos_spring[self._qadr] = -PRELOAD_N / k
+        m.dof_invweight0[self._dadr] = self._invweight0
+
+    def set_mechanism(self, sim: UR5eSim, mechanism: ButtonMechanism) -> None:
+        """Install ``mechanism`` (unlatched) in the compiled model; :meth:`reset` calls it every episode."""
+        self.mechanism = mechanism
+        self.latched = False
+        self._restore_spring(sim.model)
 
     def _engage_latch(self, m: mujoco.MjModel) -> None:
+        m.dof_invweight0[self._dadr] = self._invweight0 / self.mechanism.catch_stiffening
         m.jnt_range[self._jid, 0] = HOLD_DEPTH
         m.jnt_stiffness[self._jid] = LATCHED_K
         m.qpos_spring[self._qadr] = HOLD_DEPTH - LATCHED_PRELOAD_N / LATCHED_K
 
     # ------------------------------------------------------------------ episode
     def reset(self, sim: UR5eSim, rng: np.random.Generator) -> TaskReset:
-        """Unlatch (range + spring), move the button by ±3 cm, pick the arm's start pose and gripper width."""
+        """Unlatch (range + spring), move the button by ±3 cm, pick the arm's start pose and gripper width;
+        under ``physics_variation="hidden"`` then draw the mechanism (see the module docstring)."""
         m = sim.model
+        self.mechanism = ButtonMechanism()
         self._restore_spring(m)
         self.latched = False
         self.button_xy = np.array(BUTTON_CENTER_XY) + rng.uniform(-BUTTON_XY_RANGE, BUTTON_XY_RANGE, 2)
@@ -229,7 +289,31 @@ class PushButtonTask(Task):
         start_z = HOUSING_TOP_Z["base"] + CAP_TOP_ABOVE_HOUSING + PAD_TIP + rng.uniform(0.06, 0.10)
         pos = np.array([*(self.button_xy + off), start_z])
         q = sim.ik(pos, _tool_down_quat(rng.normal(0.0, 0.02, 3)))
-        return TaskReset(arm_q=q, gripper_width=float(rng.uniform(0.02, 0.08)))
+        grip = float(rng.uniform(0.02, 0.08))
+        if self.hidden:  # drawn after every visible quantity: the same seed gives the same visible scene
+            depth = float(rng.uniform(*HIDDEN_LATCH_DEPTH))
+            self.set_mechanism(
+                sim,
+                ButtonMechanism(
+                    latch_depth=depth,
+                    latch_force=float(rng.uniform(*HIDDEN_LATCH_FORCE)),
+                    travel=depth + HIDDEN_OVERTRAVEL,
+                    catch_stiffening=HIDDEN_CATCH_STIFFENING,
+                ),
+            )
+        return TaskReset(arm_q=q, gripper_width=grip)
+
+    def hidden_parameters(self) -> dict[str, float]:
+        """This episode's mechanism: latch depth and hard stop (m), latch force (N), spring rate (N/m),
+        end-stop stiffening once latched (factor)."""
+        mech = self.mechanism
+        return {
+            "latch_depth": float(mech.latch_depth),
+            "latch_force": float(mech.latch_force),
+            "travel": float(mech.travel),
+            "spring_k": float(mech.spring_k),
+            "catch_stiffening": float(mech.catch_stiffening),
+        }
 
     def _reset_metrics(self) -> None:
         self.press_depth_max = 0.0
@@ -265,7 +349,7 @@ class PushButtonTask(Task):
         f = self.button_contact_force(sim)
         if f > self.peak_button_force:
             self.peak_button_force = f
-        if not self.latched and depth >= LATCH_DEPTH:
+        if not self.latched and depth >= self.mechanism.latch_depth:
             self.latched = True
             self.latch_force = f
             self.latch_time = sim.time
@@ -298,8 +382,9 @@ class PushButtonTask(Task):
     def privileged_state(self) -> dict[str, Any]:
         """Ground truth for scripted experts: housing pose and the cap body's current pose (pos (3,) m,
         quat (4,) wxyz, base frame; the cap body frame is on the housing top at rest), the cap's rest top
-        height, the latch/hard-stop depths (m) and the pad-tip offset past the TCP (m).
-        The latch flag is deliberately not included: experts must detect the click from the force."""
+        height, the *nominal* latch/hard-stop depths (m; the catalogue values, also under the hidden
+        variation) and the pad-tip offset past the TCP (m). The latch flag and the episode's hidden
+        mechanism are deliberately not included: experts must detect the click from the force."""
         d = self._sim.data
         hpos = np.array([*self.button_xy, self.housing_top_z])
         return {

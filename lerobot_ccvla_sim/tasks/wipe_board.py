@@ -12,12 +12,22 @@ of the ink (a test checks both).
 Success rule (documented, checked by :meth:`WipeBoardTask.is_success`): at least 90 % of the ink cells
 cleared (ink < 0.1) and no protective stop (the session adds the latter).
 
+Hidden physics variation (``physics_variation="hidden"``; ``"none"`` = the nominal board). The board is two
+geoms: the collision board ``wb_board`` (unrendered geom group 3) and its visual copy ``wb_board_vis``
+(contype 0) at the nominal height. Each reset draws, after every visible quantity
+(:meth:`WipeBoardTask.hidden_parameters`): the collision surface's height offset from the visible board
+~ U[−2.5, 2.5] mm (``HIDDEN_BOARD_HEIGHT``) and the surface stiffness, as a factor ~ U[0.7, 1.4]
+(``HIDDEN_CONTACT_SOFTNESS``) on the time constant of the pad's solref, which governs the pad–board contact
+(priority 1): 0.5–2× the nominal penetration at 40 N. The images are unchanged. A force-controlled press still
+holds 40 N; a position-controlled replay of the average wiping height presses too little or trips the stop.
+
 Force-tracking error (DESIGN.md §4, the paper's metric): mean over in-contact 500 Hz samples of
-``|F_z − 40| / 40 · 100 %``, with ``F_z`` the measured (sensor) wrench's z component. "In contact" = the
-ground-truth pad–board normal force exceeds 1 N. Samples count once the press is established after a
-touch-down, i.e. from the first moment the measured force reaches 90 % of 40 N, so that the metric measures
-tracking rather than the approach; if an episode never reaches it (a policy that under-presses), every
-in-contact sample after the first 0.5 s counts instead, so under-pressing is never hidden.
+``|F_z − F_d| / F_d · 100 %`` (F_d = 40 N unless the task is built with another ``desired_force``), with
+``F_z`` the measured (sensor) wrench's z component. "In contact" = the ground-truth pad–board normal force
+exceeds 1 N. Every in-contact sample counts except the approach transient of a press: a press is one
+uninterrupted contact; its samples before the force first reaches 90 % of F_d are held back, and dropped if
+the press gets there within 0.5 s of touch-down. Samples later than 0.5 s after touch-down always count, and
+a press that never reaches 90 % of F_d counts in full when it ends, so under-pressing is never hidden.
 """
 
 from __future__ import annotations
@@ -39,6 +49,7 @@ BOARD_TOP_Z = {"base": 0.10, "ood": 0.04}  # m; OOD = 6 cm lower
 PAD_HALF = (0.02, 0.05, 0.008)  # eraser pad half sizes (m) in the tool frame (x, y, z)
 HANDLE_HALF = (0.012, 0.03, 0.02)
 PAD_GAP = 0.004  # m between the fingertips (TCP) and the pad's top face
+PAD_SOLREF = (0.1, 1.0)  # soft felt-pad contact (time constant s, damping ratio): ≈ 1.6 mm at 40 N
 CELL = 0.01  # ink cell edge (m)
 INK_GRID = (12, 8)  # cells along x, along y
 VIS_BLOCK = 2  # wear cells per visual patch edge
@@ -48,15 +59,25 @@ SUCCESS_CLEARED = 0.9
 CONTACT_N = 1.0
 SETTLE_S = 0.5
 ESTABLISHED_FRACTION = 0.9
+GROUP_PHYSICAL = 3  # geom group of the board's collision geom: not rendered (its visual copy is)
+HIDDEN_BOARD_HEIGHT = (-0.0025, 0.0025)  # m, hidden offset of the board's contact surface (uniform)
+HIDDEN_CONTACT_SOFTNESS = (0.7, 1.4)  # × the pad contact's solref time constant (uniform): surface stiffness
 
 
 class WipeBoardTask(Task):
     """WB-base / WB-OOD. ``variant`` is ``"base"`` or ``"ood"``."""
 
-    def __init__(self, variant: str = "base") -> None:
+    def __init__(
+        self, variant: str = "base", desired_force: float = DESIRED_FORCE_N, physics_variation: str = "none"
+    ) -> None:
         if variant not in BOARD_TOP_Z:
             raise ValueError(f"WB variant must be one of {sorted(BOARD_TOP_Z)}, got {variant!r}")
-        super().__init__(variant)
+        if not (np.isfinite(desired_force) and 0.0 < desired_force < 75.0):
+            raise ValueError(
+                f"desired_force={desired_force!r} N must be in (0, 75) (the protective stop trips at 75 N)"
+            )
+        super().__init__(variant, physics_variation)
+        self.desired_force = float(desired_force)
         self.board_top_z = BOARD_TOP_Z[variant]
         self.info = TaskInfo(
             task_id=f"wb_{variant}",
@@ -64,7 +85,7 @@ class WipeBoardTask(Task):
             variant=variant,
             description="wipe the marker off the whiteboard with the eraser, pressing firmly",
             max_steps=220,
-            extra={"desired_force": DESIRED_FORCE_N},
+            extra={"desired_force": self.desired_force},
         )
         n = INK_GRID[0] * INK_GRID[1]
         self.ink = np.ones(n)
@@ -89,6 +110,7 @@ class WipeBoardTask(Task):
             conaffinity=0,
         )
         board = world.add_body(name="wb_board", pos=[cx, cy, top - BOARD_HALF[2]])
+        # The collision board (offset by the hidden board height) and its visual copy at the nominal height.
         board.add_geom(
             name="wb_board",
             type=mujoco.mjtGeom.mjGEOM_BOX,
@@ -98,6 +120,15 @@ class WipeBoardTask(Task):
             contype=1,
             conaffinity=3,
             solref=[0.005, 1],
+            group=GROUP_PHYSICAL,
+        )
+        board.add_geom(
+            name="wb_board_vis",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=list(BOARD_HALF),
+            rgba=[0.95, 0.95, 0.97, 1],
+            contype=0,
+            conaffinity=0,
         )
         self._ink_body_name = "wb_ink"
         ink = world.add_body(name=self._ink_body_name, pos=[cx, cy, top + 0.0004])
@@ -144,11 +175,27 @@ class WipeBoardTask(Task):
             contype=2,
             conaffinity=2,
             friction=[0.3, 0.005, 0.0001],
-            solref=[0.05, 1],
+            solref=list(PAD_SOLREF),
             priority=1,
             condim=3,
         )
         eraser.add_site(name="wb_pad_face", pos=[0, 0, PAD_GAP + 2 * PAD_HALF[2]], size=[0.002, 0.002, 0.002])
+        # A touch sensor over the whole pad: MuJoCo sums the normal forces of the pad's contacts inside this
+        # volume during mj_step, so the per-tick ground truth costs one array read instead of a contact loop.
+        eraser.add_site(
+            name="wb_pad_touch",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            pos=[0, 0, pad_z + 0.002],
+            size=[PAD_HALF[0] + 0.002, PAD_HALF[1] + 0.002, PAD_HALF[2] + 0.003],
+            rgba=[0, 0, 0, 0],
+            group=5,
+        )
+        spec.add_sensor(
+            name="wb_pad_touch",
+            type=mujoco.mjtSensor.mjSENS_TOUCH,
+            objtype=mujoco.mjtObj.mjOBJ_SITE,
+            objname="wb_pad_touch",
+        )
 
     def bind(self, sim: UR5eSim) -> None:
         m = sim.model
@@ -160,11 +207,18 @@ class WipeBoardTask(Task):
         first = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "wb_ink_0")
         self._ink_gids = np.arange(first, first + len(self.ink) // VIS_BLOCK**2)
         self._cforce = np.zeros(6)
+        sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, "wb_pad_touch")
+        self._touch_adr = int(m.sensor_adr[sid])
         # Distance from the TCP to the pad's contact face along the tool axis (m), from the compiled model.
         d = mujoco.MjData(m)
         mujoco.mj_kinematics(m, d)
         tool_z = d.site_xmat[self._tcp_sid].reshape(3, 3)[:, 2]
         self.face_offset = float((d.site_xpos[self._face_sid] - d.site_xpos[self._tcp_sid]) @ tool_z)
+        self._board_pos0 = m.geom_pos[self._board_gid].copy()
+        m.geom_sameframe[self._board_gid] = 0  # kinematics must read geom_pos (the hidden height offset)
+        self._pad_solref0 = m.geom_solref[self._pad_gid].copy()
+        self.board_height_offset = 0.0
+        self.contact_softness = 1.0
 
     # ------------------------------------------------------------------ episode
     def reset(self, sim: UR5eSim, rng: np.random.Generator) -> TaskReset:
@@ -175,17 +229,43 @@ class WipeBoardTask(Task):
         start_xy = self.ink_center + rng.uniform([-0.02, -0.02], [0.02, 0.02])
         start_z = self.board_top_z + self.face_offset + rng.uniform(0.05, 0.08)
         q = sim.ik(np.array([start_xy[0], start_xy[1], start_z]), _tool_down_quat(rng.normal(0, 0.02, 3)))
+        self.board_height_offset, self.contact_softness = 0.0, 1.0
+        if self.hidden:  # drawn after every visible quantity: the same seed gives the same visible scene
+            self.board_height_offset = float(rng.uniform(*HIDDEN_BOARD_HEIGHT))
+            self.contact_softness = float(rng.uniform(*HIDDEN_CONTACT_SOFTNESS))
+        m = sim.model
+        m.geom_pos[self._board_gid] = self._board_pos0 + np.array([0.0, 0.0, self.board_height_offset])
+        m.geom_solref[self._pad_gid] = self._pad_solref0 * np.array([self.contact_softness, 1.0])
         return TaskReset(arm_q=q, gripper_width=2 * HANDLE_HALF[1] + 0.002)
+
+    def hidden_parameters(self) -> dict[str, float]:
+        """Board contact-surface height offset from the visible board (m, + = higher) and the pad–board
+        contact's solref time-constant factor (1 = nominal; larger = softer)."""
+        return {"board_height_offset": self.board_height_offset, "contact_softness": self.contact_softness}
 
     def _reset_metrics(self) -> None:
         self._tick = 0
-        self._err = {"established": [0.0, 0, 0.0], "settled": [0.0, 0, 0.0]}  # [sum |e|/F, n, sum F_z]
-        self._contact_since = None
+        self._acc = [0.0, 0, 0.0]  # counted samples: [sum |e|/F_d, n, sum F_z]
+        self._pending = [0.0, 0, 0.0]  # this press's samples before it is established (approach transient)
+        self._contact_since: float | None = None
         self._established = False
         self._last_pad_xy = None
 
+    def _end_press(self) -> None:
+        """Contact ended (or the episode ends): a press that never got established counts in full."""
+        if not self._established and self._pending[1]:
+            self._acc = [a + b for a, b in zip(self._acc, self._pending, strict=True)]
+        self._pending = [0.0, 0, 0.0]
+        self._contact_since = None
+        self._established = False
+
     def pad_normal_force(self, sim: UR5eSim) -> float:
-        """Ground-truth normal force between pad and board (N, >= 0)."""
+        """Ground-truth normal force on the eraser pad (N, >= 0), from the pad's touch sensor (the board is
+        the only geom the pad can touch). Same value as :meth:`pad_normal_force_contacts`."""
+        return float(sim.data.sensordata[self._touch_adr])
+
+    def pad_normal_force_contacts(self, sim: UR5eSim) -> float:
+        """Ground-truth normal force between pad and board (N, >= 0), summed over the contact list."""
         d, m = sim.data, sim.model
         total = 0.0
         for i in range(d.ncon):
@@ -201,27 +281,22 @@ class WipeBoardTask(Task):
     def on_control_step(self, sim: UR5eSim, wrench: np.ndarray) -> None:
         self._tick += 1
         fn = self.pad_normal_force(sim)
-        t = sim.time
         if fn > CONTACT_N:
+            t = sim.time
             if self._contact_since is None:
                 self._contact_since = t
             fz = wrench[2]
-            e = abs(fz - DESIRED_FORCE_N) / DESIRED_FORCE_N
-            if not self._established and fz >= ESTABLISHED_FRACTION * DESIRED_FORCE_N:
+            f_d = self.desired_force
+            e = abs(fz - f_d) / f_d
+            if not self._established and fz >= ESTABLISHED_FRACTION * f_d:
                 self._established = True
-            if self._established:
-                acc = self._err["established"]
-                acc[0] += e
-                acc[1] += 1
-                acc[2] += fz
-            if t - self._contact_since >= SETTLE_S:
-                acc = self._err["settled"]
-                acc[0] += e
-                acc[1] += 1
-                acc[2] += fz
-        else:
-            self._contact_since = None
-            self._established = False
+                self._pending = [0.0, 0, 0.0]  # the approach transient of an established press
+            acc = self._acc if (self._established or t - self._contact_since >= SETTLE_S) else self._pending
+            acc[0] += e
+            acc[1] += 1
+            acc[2] += fz
+        elif self._contact_since is not None:
+            self._end_press()
         if self._tick % WEAR_EVERY:
             return
         pad_xy = sim.data.geom_xpos[self._pad_gid][:2].copy()
@@ -251,8 +326,11 @@ class WipeBoardTask(Task):
         return self.cleared_fraction() >= SUCCESS_CLEARED
 
     def _tracking_samples(self) -> list:
-        est = self._err["established"]
-        return est if est[1] else self._err["settled"]
+        """[sum |e|/F_d, n, sum F_z] over the counted samples, the current press's pending ones included if
+        it has not been established (as if it ended now)."""
+        if self._established or not self._pending[1]:
+            return self._acc
+        return [a + b for a, b in zip(self._acc, self._pending, strict=True)]
 
     def force_tracking_error(self) -> float:
         """Force-tracking error in % (nan if the pad never settled in contact)."""
@@ -276,7 +354,7 @@ class WipeBoardTask(Task):
             "ink_extent": np.array([INK_GRID[0] * CELL, INK_GRID[1] * CELL]),
             "face_offset": self.face_offset,
             "pad_half": np.array(PAD_HALF),
-            "desired_force": DESIRED_FORCE_N,
+            "desired_force": self.desired_force,
         }
 
 
