@@ -73,6 +73,9 @@ class ArmKinematics:
         self._jacp = np.zeros((3, model.nv))
         self._jacr = np.zeros((3, model.nv))
         self._jac = np.zeros((6, 6))
+        self._jac_rr = np.zeros((6, 6))  # the Jacobian factorised in _a by the last dls_step
+        self._resid = np.zeros(6)  # linearised pose error left by the last damped step
+        self._jdq = np.empty(6)
         self._a = np.zeros((6, 6))
         self._lam_eye = np.eye(6)
         self._lam = 1.0
@@ -143,9 +146,39 @@ class ArmKinematics:
             self._lam_eye = np.eye(6) * damping
             self._lam = damping
         a += self._lam_eye
-        mujoco.mju_cholFactor(a, 0.0)
+        mujoco.mju_cholFactor(a, 0.0)  # kept (with a copy of J) for resolved_rate_step
+        self._jac_rr[:] = jac
         mujoco.mju_cholSolve(self._sol, a, err)
         mujoco.mju_mulMatTVec(self._dq, jac, self._sol)
+        self._track_residual(err)
+        q_new = q + self._dq
+        if twist is None:
+            return q_new, None
+        mujoco.mju_cholSolve(self._sol, a, twist)
+        qd = np.empty(6)
+        mujoco.mju_mulMatTVec(qd, jac, self._sol)
+        return q_new, qd
+
+    def _track_residual(self, err: np.ndarray) -> None:
+        """r = err − J dq: the part of the pose error the damped step left (linearised)."""
+        mujoco.mju_mulMatVec(self._jdq, self._jac_rr, self._dq)
+        np.subtract(err, self._jdq, out=self._resid)
+
+    def resolved_rate_step(
+        self, q: np.ndarray, dx: tuple[float, ...], twist: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """``q + J⁺ (dx + r)`` with the damped inverse factorised by the last :meth:`dls_step` (its Jacobian
+        and damping): ``dx`` 6 floats (m, rad; base frame) = the target's increment since the last step, ``r``
+        the linearised residual the damped steps left so far (so the result tracks like a DLS step on the
+        FK error, to second order); optional ``twist`` (6,) mapped the same way."""
+        err = self._err
+        err[:] = dx
+        err += self._resid
+        a = self._a
+        jac = self._jac_rr
+        mujoco.mju_cholSolve(self._sol, a, err)
+        mujoco.mju_mulMatTVec(self._dq, jac, self._sol)
+        self._track_residual(err)
         q_new = q + self._dq
         if twist is None:
             return q_new, None

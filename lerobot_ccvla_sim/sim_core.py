@@ -23,6 +23,7 @@ import mujoco
 import numpy as np
 
 from lerobot_ccvla import schema
+from lerobot_ccvla.control.rotations import _qlog
 from lerobot_ccvla_sim.ft_sensor import FTSensor
 from lerobot_ccvla_sim.ik import ARM_JOINTS, ArmKinematics, _index, as_vec
 from lerobot_ccvla_sim.rendering import CameraRenderer
@@ -57,6 +58,7 @@ class SimConfig:
     joint_speed_limit: float = math.pi  # rad/s, clamp on the commanded joint speed (UR5e: 180°/s)
     ik_iterations: int = 1  # DLS iterations per command_pose (warm-started; 2 tracks the same, costs more)
     ik_damping: float = 1e-3  # DLS damping added to the diagonal of J Jᵀ
+    ik_full_every: int = 4  # servo(): a full DLS step (FK + Jacobian) every N ticks, resolved rate between
     table_top_z: float = TABLE_TOP_Z  # m, height of the table surface (OOD variants lower it, e.g. −0.06)
     settle_steps: int = 100  # physics steps run by reset() before taring (0.2 s)
     seed: int = 0  # seed of the F/T noise generator
@@ -91,6 +93,11 @@ class SimConfig:
         if not -0.5 <= self.table_top_z <= 0.25:
             raise ValueError(
                 f"table_top_z must be in [-0.5, 0.25] m (home TCP is at z 0.298), got {self.table_top_z}"
+            )
+        if not isinstance(self.ik_full_every, int) or not 1 <= self.ik_full_every <= 10:
+            raise ValueError(
+                f"ik_full_every must be an int in [1, 10] (1 = a full DLS step every tick), "
+                f"got {self.ik_full_every!r}"
             )
         if not isinstance(self.settle_steps, int) or self.settle_steps < 0:
             raise ValueError(f"settle_steps must be an int >= 0, got {self.settle_steps!r}")
@@ -182,6 +189,8 @@ class UR5eSim:
         self._q_cmd_buf = (np.empty(6), np.empty(6))  # alternated, so a returned q_cmd is never overwritten
         self._q_cmd_flip = 0
         self._servo_pos, self._servo_quat, self._servo_twist = np.empty(3), np.empty(4), np.empty(6)
+        self._servo_prev: tuple | None = None  # the last servo() target (full DLS step when None)
+        self._servo_tick = 0
         self._ff_active = False
         self._quat = np.empty(4)
         self._vel6 = np.empty(6)
@@ -289,6 +298,7 @@ class UR5eSim:
         self._q_cmd = q.copy()
         self._q_cmd_list = q.tolist()
         self._ff_active = False
+        self._servo_prev = None
         if seed is not None:
             self._ft.seed(seed)
         if before_settle is not None:
@@ -318,6 +328,7 @@ class UR5eSim:
         """Joint-space servo command: targets ``q`` (6,) rad (speed-clamped), optional feed-forward velocity
         ``qd`` (6,) rad/s. Use it for large reorientations; the IK warm start follows it."""
         q = as_vec(q, 6, "q")
+        self._servo_prev = None
         self._write_cmd(q, None if qd is None else as_vec(qd, 6, "qd"))
 
     def hold(self, q: np.ndarray | None = None) -> None:
@@ -329,6 +340,7 @@ class UR5eSim:
         self._q_cmd_list = q.tolist()
         self.data.ctrl[self._arm_act] = q
         self._ff_active = False
+        self._servo_prev = None
 
     def command_pose(self, pos: np.ndarray, quat: np.ndarray, twist: np.ndarray | None = None) -> None:
         """servoJ path: TCP target (pos (3,) m, quat (4,) wxyz), optional feed-forward twist (6,) m/s, rad/s.
@@ -362,26 +374,49 @@ class UR5eSim:
         n_it = self.config.ik_iterations
         for i in range(n_it):
             q, qd = kin.dls_step(q, pos, quat, self.config.ik_damping, twist if i == n_it - 1 else None)
+        self._servo_prev = None
         self._write_cmd(q, qd)
 
     def servo(self, pos, quat, twist) -> None:
-        """The 500 Hz servoJ path of :meth:`command_pose` for a trusted caller (VG-ACC's reference): ``pos``
-        3 floats (m), ``quat`` 4 floats (unit, wxyz), ``twist`` 6 floats (m/s, rad/s). Only a cheap
-        non-finite guard; the same DLS step, joint-speed clamp and velocity feed-forward."""
+        """The 500 Hz servoJ path for a trusted caller (VG-ACC's reference): ``pos`` 3 floats (m), ``quat``
+        4 floats (unit, wxyz), ``twist`` 6 floats (m/s, rad/s). Only a cheap non-finite guard.
+
+        Every ``config.ik_full_every`` ticks (and after any other command) it runs :meth:`command_pose`'s
+        full DLS step (FK error + fresh Jacobian); in between it is resolved-rate control on the same damped
+        inverse: ``q ← q + J⁺ Δx`` with Δx the reference's own increment since the last tick (position and
+        the quaternion log of the rotation). The Jacobian is at most N−1 ticks old (joints move ≲ 0.1 mrad per
+        tick while wiping), the periodic full step removes any drift, and the joint-speed clamp and velocity
+        feed-forward are the same."""
         if not math.isfinite(sum(pos) + sum(quat) + sum(twist)):
             raise ValueError(f"servo got a non-finite target: pos={pos}, quat={quat}, twist={twist}")
         kin = self.kin
         q = self._q_cmd
-        n_it = self.config.ik_iterations
-        p_arr = self._servo_pos
-        q_arr = self._servo_quat
+        prev = self._servo_prev
         t_arr = self._servo_twist
-        p_arr[:] = pos
-        q_arr[:] = quat
         t_arr[:] = twist
-        qd = None
-        for i in range(n_it):
-            q, qd = kin.dls_step(q, p_arr, q_arr, self.config.ik_damping, t_arr if i == n_it - 1 else None)
+        if prev is None or self._servo_tick % self.config.ik_full_every == 0:
+            p_arr = self._servo_pos
+            q_arr = self._servo_quat
+            p_arr[:] = pos
+            q_arr[:] = quat
+            n_it = self.config.ik_iterations
+            qd = None
+            lam = self.config.ik_damping
+            for i in range(n_it):
+                q, qd = kin.dls_step(q, p_arr, q_arr, lam, t_arr if i == n_it - 1 else None)
+        else:
+            (px, py, pz), (aw, ax, ay, az) = prev
+            bw, bx, by, bz = quat
+            # rotation increment log(q ⊗ q_prev⁻¹), base frame
+            rx, ry, rz = _qlog(
+                bw * aw + bx * ax + by * ay + bz * az,
+                -bw * ax + bx * aw - by * az + bz * ay,
+                -bw * ay + bx * az + by * aw - bz * ax,
+                -bw * az - bx * ay + by * ax + bz * aw,
+            )
+            q, qd = kin.resolved_rate_step(q, (pos[0] - px, pos[1] - py, pos[2] - pz, rx, ry, rz), t_arr)
+        self._servo_prev = (pos, quat)
+        self._servo_tick += 1
         self._write_cmd(q, qd)
 
     def _write_cmd(self, q: np.ndarray, qd: np.ndarray | None) -> None:

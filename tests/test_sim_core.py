@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from lerobot_ccvla import schema
+from lerobot_ccvla.control import quat_from_rotvec, quat_mul
 from lerobot_ccvla_sim.sim_core import FLANGE_TO_TCP, HOME_Q, HOME_TCP_POS, TABLE_TOP_Z, SimConfig, UR5eSim
 
 # UR5e DH table (UR's published values).
@@ -377,19 +378,38 @@ def test_hold_freezes_at_measured_configuration(sim: UR5eSim) -> None:
     assert np.abs(sim.arm_qd()).max() < 1e-2
 
 
-def test_servo_fast_path_equals_command_pose() -> None:
-    """The session's servo() (trusted floats) must command exactly what command_pose() commands."""
-    a, b = UR5eSim(), UR5eSim()
+@pytest.mark.parametrize("full_every", [1, 4])
+def test_servo_fast_path_matches_command_pose(full_every: int) -> None:
+    """The session's servo() must command what command_pose() commands: exactly with a full DLS step every
+    tick, and within micrometres with resolved-rate steps in between (the default)."""
+    a, b = UR5eSim(), UR5eSim(SimConfig(ik_full_every=full_every))
     p0, q0 = a.tcp_pose()
-    for k in range(200):
+    worst_q, worst_tcp = 0.0, 0.0
+    for k in range(500):  # 1 s of a moving, turning target
         pos = p0 + np.array([0.05 * math.sin(0.02 * k), 0.03 * k / 200, -0.02 * k / 200])
-        quat = q0
+        quat = quat_mul(quat_from_rotvec(np.array([0.0, 0.2 * math.sin(0.01 * k), 0.0])), q0)
         twist = np.array([0.05, 0.03, -0.02, 0.0, 0.1, 0.0])
         a.command_pose(pos, quat, twist)
         b.servo(tuple(pos), tuple(quat), tuple(twist))
-        np.testing.assert_array_equal(a.data.ctrl, b.data.ctrl)
+        if full_every == 1:
+            np.testing.assert_allclose(a.data.ctrl, b.data.ctrl, rtol=0, atol=1e-12)
+        worst_q = max(worst_q, float(np.abs(a.q_cmd - b.q_cmd).max()))
         a.step()
         b.step_once()
-    np.testing.assert_array_equal(a.data.qpos, b.data.qpos)
+        worst_tcp = max(worst_tcp, float(np.linalg.norm(a.tcp_pose()[0] - b.tcp_pose()[0])))
+    assert worst_q < 1e-5 and worst_tcp < 5e-6, (worst_q, worst_tcp)
     with pytest.raises(ValueError, match="non-finite"):
         b.servo((0.4, float("nan"), 0.3), tuple(q0), (0.0,) * 6)
+
+
+def test_servo_after_an_ik_query_still_tracks() -> None:
+    """A task calling sim.ik() mid-episode must not corrupt the resolved-rate state of servo()."""
+    s = UR5eSim()
+    p0, q0 = s.tcp_pose()
+    for k in range(40):
+        if k == 10:
+            s.ik(p0 + np.array([0.1, 0.1, 0.0]), q0)  # overwrites the kinematics' Jacobian buffer
+        s.servo(tuple(p0 + np.array([0.0005 * k, 0.0, 0.0])), tuple(q0), (0.025, 0.0, 0.0, 0.0, 0.0, 0.0))
+        s.step_once()
+    target = p0 + np.array([0.0005 * 39, 0.0, 0.0])
+    assert np.linalg.norm(s.fk(s.q_cmd)[0] - target) < 1e-5
