@@ -148,9 +148,18 @@ class ArmKinematics:
         a += self._lam_eye
         mujoco.mju_cholFactor(a, 0.0)  # kept (with a copy of J) for resolved_rate_step
         self._jac_rr[:] = jac
+        return self._damped_solve(q, err, twist)
+
+    def _damped_solve(
+        self, q: np.ndarray, err: np.ndarray, twist: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """``q + Jᵀ(J Jᵀ + λI)⁻¹ err`` (and the same map of ``twist``) with the factor in ``_a`` and J in
+        ``_jac_rr``; records the linearised residual ``err − J dq`` for :meth:`resolved_rate_step`."""
+        a, jac = self._a, self._jac_rr
         mujoco.mju_cholSolve(self._sol, a, err)
         mujoco.mju_mulMatTVec(self._dq, jac, self._sol)
-        self._track_residual(err)
+        mujoco.mju_mulMatVec(self._jdq, jac, self._dq)
+        np.subtract(err, self._jdq, out=self._resid)
         q_new = q + self._dq
         if twist is None:
             return q_new, None
@@ -158,11 +167,6 @@ class ArmKinematics:
         qd = np.empty(6)
         mujoco.mju_mulMatTVec(qd, jac, self._sol)
         return q_new, qd
-
-    def _track_residual(self, err: np.ndarray) -> None:
-        """r = err − J dq: the part of the pose error the damped step left (linearised)."""
-        mujoco.mju_mulMatVec(self._jdq, self._jac_rr, self._dq)
-        np.subtract(err, self._jdq, out=self._resid)
 
     def resolved_rate_step(
         self, q: np.ndarray, dx: tuple[float, ...], twist: np.ndarray | None = None
@@ -174,18 +178,7 @@ class ArmKinematics:
         err = self._err
         err[:] = dx
         err += self._resid
-        a = self._a
-        jac = self._jac_rr
-        mujoco.mju_cholSolve(self._sol, a, err)
-        mujoco.mju_mulMatTVec(self._dq, jac, self._sol)
-        self._track_residual(err)
-        q_new = q + self._dq
-        if twist is None:
-            return q_new, None
-        mujoco.mju_cholSolve(self._sol, a, twist)
-        qd = np.empty(6)
-        mujoco.mju_mulMatTVec(qd, jac, self._sol)
-        return q_new, qd
+        return self._damped_solve(q, err, twist)
 
     def solve(
         self,

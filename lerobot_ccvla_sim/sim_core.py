@@ -394,7 +394,8 @@ class UR5eSim:
         prev = self._servo_prev
         t_arr = self._servo_twist
         t_arr[:] = twist
-        if prev is None or self._servo_tick % self.config.ik_full_every == 0:
+        if prev is None or self._servo_tick >= self.config.ik_full_every:
+            self._servo_tick = 0  # the phase restarts at every full step: reproducible after any reset
             p_arr = self._servo_pos
             q_arr = self._servo_quat
             p_arr[:] = pos
