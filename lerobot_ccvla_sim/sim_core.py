@@ -429,15 +429,20 @@ class UR5eSim:
         big = max(d0, -d0, d1, -d1, d2, -d2, d3, -d3, d4, -d4, d5, -d5)
         dq_max = self._dq_max
         scale = dq_max / big if big > dq_max else 1.0
-        lo, hi = self._q_lo_list, self._q_hi_list
         qn = [
-            min(max(p0 + scale * d0, lo[0]), hi[0]),
-            min(max(p1 + scale * d1, lo[1]), hi[1]),
-            min(max(p2 + scale * d2, lo[2]), hi[2]),
-            min(max(p3 + scale * d3, lo[3]), hi[3]),
-            min(max(p4 + scale * d4, lo[4]), hi[4]),
-            min(max(p5 + scale * d5, lo[5]), hi[5]),
+            p0 + scale * d0,
+            p1 + scale * d1,
+            p2 + scale * d2,
+            p3 + scale * d3,
+            p4 + scale * d4,
+            p5 + scale * d5,
         ]
+        lo, hi = self._q_lo_list, self._q_hi_list
+        if not (
+            lo[0] <= qn[0] <= hi[0] and lo[1] <= qn[1] <= hi[1] and lo[2] <= qn[2] <= hi[2]
+            and lo[3] <= qn[3] <= hi[3] and lo[4] <= qn[4] <= hi[4] and lo[5] <= qn[5] <= hi[5]
+        ):  # fmt: skip
+            qn = [min(max(v, a), b) for v, a, b in zip(qn, lo, hi, strict=True)]  # at a joint limit (rare)
         if qd is None:
             inv_dt = 1.0 / self.dt
             v0, v1, v2 = (qn[0] - p0) * inv_dt, (qn[1] - p1) * inv_dt, (qn[2] - p2) * inv_dt

@@ -109,6 +109,7 @@ class Admittance:
         self.qe = (1.0, 0.0, 0.0, 0.0)  # q ⊗ q_d⁻¹
         self.we = (0.0, 0.0, 0.0)  # ω − R(q_e) ω_d
         self.damp = [0.0] * 6
+        self._damp_for = None
         if self.limiter is not None:
             self.limiter.reset(p, q)
 
@@ -127,15 +128,20 @@ class Admittance:
 
         Unrolled on purpose: this runs at 500 Hz in Python and every call / list costs ~0.1 µs."""
         dt = self.dt
-        sqrt = math.sqrt
-        c0, c1, c2, c3, c4, c5 = self._cm
-        n0, n1, n2, n3, n4, n5 = self._dmin
         k0, k1, k2, k3, k4, k5 = K
-        d0, d1, d2 = c0 * sqrt(k0), c1 * sqrt(k1), c2 * sqrt(k2)
-        d3, d4, d5 = c3 * sqrt(k3), c4 * sqrt(k4), c5 * sqrt(k5)
-        d0, d1, d2 = (d0 if d0 > n0 else n0), (d1 if d1 > n1 else n1), (d2 if d2 > n2 else n2)
-        d3, d4, d5 = (d3 if d3 > n3 else n3), (d4 if d4 > n4 else n4), (d5 if d5 > n5 else n5)
-        self.damp = (d0, d1, d2, d3, d4, d5)
+        if K is self._damp_for:  # the same stiffness object as last step: D is unchanged
+            d0, d1, d2, d3, d4, d5 = self.damp
+        else:
+            sqrt = math.sqrt
+            c0, c1, c2, c3, c4, c5 = self._cm
+            n0, n1, n2, n3, n4, n5 = self._dmin
+            d0, d1, d2 = c0 * sqrt(k0), c1 * sqrt(k1), c2 * sqrt(k2)
+            d3, d4, d5 = c3 * sqrt(k3), c4 * sqrt(k4), c5 * sqrt(k5)
+            d0, d1, d2 = (d0 if d0 > n0 else n0), (d1 if d1 > n1 else n1), (d2 if d2 > n2 else n2)
+            d3, d4, d5 = (d3 if d3 > n3 else n3), (d4 if d4 > n4 else n4), (d5 if d5 > n5 else n5)
+            self.damp = (d0, d1, d2, d3, d4, d5)
+            # cache only for immutable K (VG-ACC passes a new tuple whenever the stiffness changes)
+            self._damp_for = K if type(K) is tuple else None
         f0, f1, f2, t0, t1, t2 = F
         m0, m1, m2 = self.mass
         i0, i1, i2 = self.inertia
@@ -202,6 +208,7 @@ class Admittance:
     def _track(self, xd, vd, qd, wd) -> None:
         """Position mode: the reference is the target itself (then the limiter)."""
         self.damp = [0.0] * 6
+        self._damp_for = None
         self.e = [0.0, 0.0, 0.0]
         self.ed = [0.0, 0.0, 0.0]
         we = (0.0, 0.0, 0.0) if self.relative else tuple(wd)

@@ -456,7 +456,7 @@ class VGACC:
             fd = self.ramp.step(s[8:14])
             if self._n % self._every == 0:
                 kt = self.law.update((filt[0] - fd[0], filt[1] - fd[1], filt[2] - fd[2]), (s[8], s[9], s[10]))
-                self._k = [kt[0], kt[1], kt[2], *self._krot]
+                self._k = (kt[0], kt[1], kt[2], *self._krot)
             wa = w if self.adm_filter is None else self.adm_filter.step(w)
             if self._ft_on:
                 fi = self._force_integral(fd, filt)

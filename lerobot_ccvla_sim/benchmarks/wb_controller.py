@@ -115,7 +115,7 @@ def run_cell(
     return {k: float(np.nanmean([r[k] for r in rows])) for k in keys}
 
 
-def loop_cost_ratios(session: SimSession, windows: int = 7, ticks: int = 50) -> dict[str, float]:
+def loop_cost_ratios(session: SimSession, windows: int = 15, ticks: int = 50) -> dict[str, float]:
     """Interleaved timing on one wiping contact state (mid-stroke): median µs per full loop tick, per
     ``mj_step`` on a copy of the same state, and per VG-ACC step on a copy of the controller fed the same
     wrench stream; returns the medians and the two ratios."""
@@ -275,7 +275,7 @@ def main(argv: list[str] | None = None) -> None:
     if not args.no_timing:
         session = SimSession(WipeBoardTask(variant), SessionConfig(render=False))
         r = loop_cost_ratios(session)
-        print("\nCost of the 500 Hz loop on one wiping contact state (medians of 7 interleaved windows)")
+        print("\nCost of the 500 Hz loop on one wiping contact state (medians of 15 interleaved windows)")
         print("| measurement | µs | ratio to mj_step |\n|---|---|---|")
         print(f"| mj_step | {r['mj_step_us']:.1f} | 1.0 |")
         print(f"| VG-ACC step (trajectory + admittance + stiffness + safety) | {r['vgacc_us']:.1f} | "

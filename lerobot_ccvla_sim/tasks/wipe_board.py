@@ -32,6 +32,7 @@ a press that never reaches 90 % of F_d counts in full when it ends, so under-pre
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING, Any
 
 import mujoco
@@ -55,6 +56,7 @@ INK_GRID = (12, 8)  # cells along x, along y
 VIS_BLOCK = 2  # wear cells per visual patch edge
 WEAR_EVERY = 5  # control ticks between wear updates (100 Hz)
 WEAR_K = 0.6 * (4 * PAD_HALF[0] * PAD_HALF[1]) / (DESIRED_FORCE_N * 2 * PAD_HALF[0])
+_PAD_HALF_XY = np.array(PAD_HALF[:2])
 SUCCESS_CLEARED = 0.9
 CONTACT_N = 1.0
 SETTLE_S = 0.5
@@ -209,6 +211,13 @@ class WipeBoardTask(Task):
         self._cforce = np.zeros(6)
         sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, "wb_pad_touch")
         self._touch_adr = int(m.sensor_adr[sid])
+        # views into the live data (fixed buffers): read every tick without re-wrapping the arrays
+        self._sensordata = sim.data.sensordata
+        self._geom_xpos = sim.data.geom_xpos
+        self._geom_xmat = sim.data.geom_xmat
+        # the pad centre can touch an ink cell only within this distance of the ink centre (per axis)
+        half_diag = float(np.hypot(PAD_HALF[0], PAD_HALF[1]))
+        self._reach = (INK_GRID[0] * CELL / 2 + half_diag, INK_GRID[1] * CELL / 2 + half_diag)
         # Distance from the TCP to the pad's contact face along the tool axis (m), from the compiled model.
         d = mujoco.MjData(m)
         mujoco.mj_kinematics(m, d)
@@ -224,6 +233,7 @@ class WipeBoardTask(Task):
     def reset(self, sim: UR5eSim, rng: np.random.Generator) -> TaskReset:
         self.ink[:] = rng.uniform(0.7, 1.0, size=self.ink.shape)
         self.ink_center = np.array(BOARD_CENTER_XY) + rng.uniform([-0.03, -0.02], [0.03, 0.02])
+        self._cells_world = self._cells_local + self.ink_center
         sim.model.body_pos[self._ink_bid][:2] = self.ink_center
         self._reset_metrics()
         start_xy = self.ink_center + rng.uniform([-0.02, -0.02], [0.02, 0.02])
@@ -262,7 +272,7 @@ class WipeBoardTask(Task):
     def pad_normal_force(self, sim: UR5eSim) -> float:
         """Ground-truth normal force on the eraser pad (N, >= 0), from the pad's touch sensor (the board is
         the only geom the pad can touch). Same value as :meth:`pad_normal_force_contacts`."""
-        return float(sim.data.sensordata[self._touch_adr])
+        return float(self._sensordata[self._touch_adr])
 
     def pad_normal_force_contacts(self, sim: UR5eSim) -> float:
         """Ground-truth normal force between pad and board (N, >= 0), summed over the contact list."""
@@ -299,19 +309,24 @@ class WipeBoardTask(Task):
             self._end_press()
         if self._tick % WEAR_EVERY:
             return
-        pad_xy = sim.data.geom_xpos[self._pad_gid][:2].copy()
-        if self._last_pad_xy is not None and fn > CONTACT_N:
-            slip = float(np.hypot(*(pad_xy - self._last_pad_xy)))
-            if slip > 0.0:
-                rot = sim.data.geom_xmat[self._pad_gid].reshape(3, 3)
-                rel = self._cells_local + self.ink_center - pad_xy
-                u = rel @ rot[:2, 0]
-                v = rel @ rot[:2, 1]
-                under = (np.abs(u) <= PAD_HALF[0]) & (np.abs(v) <= PAD_HALF[1])
-                if under.any():
-                    pressure = fn / (4 * PAD_HALF[0] * PAD_HALF[1])
-                    self.ink[under] = np.maximum(0.0, self.ink[under] - WEAR_K * pressure * slip)
-        self._last_pad_xy = pad_xy
+        px, py, _ = self._geom_xpos[self._pad_gid].tolist()
+        last = self._last_pad_xy
+        self._last_pad_xy = (px, py)
+        if last is None or fn <= CONTACT_N:
+            return
+        slip = math.hypot(px - last[0], py - last[1])
+        cx, cy = self.ink_center
+        if slip <= 0.0 or abs(px - cx) > self._reach[0] or abs(py - cy) > self._reach[1]:
+            return  # not sliding, or the pad cannot cover any ink cell
+        r = self._geom_xmat[self._pad_gid]
+        # cell centres in the pad frame (x, y): rel · R[:2, 0] and rel · R[:2, 1]
+        uv = (self._cells_world - (px, py)) @ np.array(((r[0], r[1]), (r[3], r[4])))
+        under = (np.abs(uv) <= _PAD_HALF_XY).all(axis=1)
+        if under.any():
+            pressure = fn / (4 * PAD_HALF[0] * PAD_HALF[1])
+            ink = self.ink
+            np.subtract(ink, WEAR_K * pressure * slip, out=ink, where=under)
+            np.maximum(ink, 0.0, out=ink, where=under)
 
     def sync_visuals(self, sim: UR5eSim) -> None:
         gx, gy = INK_GRID[0] // VIS_BLOCK, INK_GRID[1] // VIS_BLOCK
