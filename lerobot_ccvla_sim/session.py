@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import mujoco
 import numpy as np
 
 from lerobot_ccvla import schema
@@ -128,7 +129,8 @@ class SimSession:
         """``n`` ticks of controller → servo IK → physics → F/T → task. Plain floats on purpose: this loop
         is the cost of every demonstration and evaluation (see ``benchmarks.wb_controller``)."""
         sim, ctrl, task = self.sim, self.controller, self.task
-        advance, servo, physics, ft = ctrl.advance, sim.servo, sim.step_once, sim._ft
+        advance, servo, ft = ctrl.advance, sim.servo, sim._ft
+        mj_step, model = mujoco.mj_step, sim.model
         hist_every = self._ticks_per_block
         log_every = max(1, round(0.01 / self.dt)) if self.config.log_profiles else 0
         dt = self.dt
@@ -144,7 +146,10 @@ class SimSession:
             if grip != grip_cmd:
                 sim.command_gripper(grip)
                 grip_cmd = grip
-            physics()
+            # the physics step; servo() rewrites the whole arm command before every step, so the one-step
+            # velocity feed-forward needs no reset here (UR5eSim.step_once does that for other callers)
+            mj_step(model, data)
+            ft.update()
             w = ft.filtered
             task.on_control_step(sim, w)
             w0, w1, w2, w3, w4, w5 = w
