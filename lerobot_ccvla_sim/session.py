@@ -195,9 +195,9 @@ class SimSession:
 
     def current_wrench(self) -> np.ndarray:
         """(6,) filtered measured wrench (schema convention)."""
-        if self.last_output is None:
+        if not self._stepped:
             return np.asarray(self._last_wrench, dtype=float)
-        return np.asarray(self.last_output.filtered_wrench, dtype=float)
+        return np.array(self.controller.filtered_wrench)
 
     def state_vector(self) -> np.ndarray:
         """(13 + 6h,) float32 ``observation.state`` in the order of :attr:`state_names`."""

@@ -186,8 +186,6 @@ class UR5eSim:
 
         self._q_cmd = HOME_Q.copy()
         self._q_cmd_list = HOME_Q.tolist()
-        self._q_cmd_buf = (np.empty(6), np.empty(6))  # alternated, so a returned q_cmd is never overwritten
-        self._q_cmd_flip = 0
         self._servo_pos, self._servo_quat, self._servo_twist = np.empty(3), np.empty(4), np.empty(6)
         self._servo_prev: tuple | None = None  # the last servo() target (full DLS step when None)
         self._servo_tick = 0
@@ -453,9 +451,7 @@ class UR5eSim:
             sv = scale * (self._vmax / fast if fast > self._vmax else 1.0)
             v0, v1, v2, v3, v4, v5 = sv * v0, sv * v1, sv * v2, sv * v3, sv * v4, sv * v5
         self._q_cmd_list = qn
-        self._q_cmd = q_arr = self._q_cmd_buf[self._q_cmd_flip]
-        self._q_cmd_flip ^= 1
-        q_arr[:] = qn
+        self._q_cmd[:] = qn  # always an internal array (reset/hold copy theirs); q_cmd returns a copy
         # Velocity feed-forward inside the servo: ctrl = q_cmd + (kv + b)/kp · q̇_cmd makes the actuator output
         # kp(q_cmd − q) + (kv + b) q̇_cmd − kv q̇, still clamped to its torque range (UR's joint limits).
         g0, g1, g2, g3, g4, g5 = self._ff_gain_list
@@ -470,24 +466,19 @@ class UR5eSim:
         self._ff_active = True
 
     def step_once(self) -> None:
-        """One physics step (the hot path of :meth:`step`)."""
+        """One physics step of ``dt``; the F/T pipeline (noise, low-pass) updates with it."""
         mujoco.mj_step(self.model, self.data)
         self._ft.update()
-        if self._ff_active:
+        if self._ff_active:  # the feed-forward belongs to the step right after the command
             self.data.ctrl[self._arm_act] = self._q_cmd
             self._ff_active = False
 
     def step(self, n: int = 1) -> None:
-        """Advance ``n`` physics steps of ``dt``; the F/T pipeline (noise, low-pass) updates every step."""
+        """Advance ``n`` physics steps of ``dt`` (:meth:`step_once` each)."""
         if not isinstance(n, (int, np.integer)) or n < 0:
             raise ValueError(f"step(n) needs an int n >= 0, got {n!r}")
-        m, d, ft = self.model, self.data, self._ft
         for _ in range(n):
-            mujoco.mj_step(m, d)
-            ft.update()
-            if self._ff_active:  # the feed-forward belongs to the step right after the command
-                d.ctrl[self._arm_act] = self._q_cmd
-                self._ff_active = False
+            self.step_once()
 
     # ------------------------------------------------------------------ force / torque
     def wrench(self) -> np.ndarray:

@@ -446,7 +446,7 @@ class VGACC:
         fd = _ZERO6
         fi = _ZERO3
         if self.stop.tripped or (good and self.stop.check(filt)):
-            self._protective_backoff(t, filt)
+            self._protective_backoff(filt)
             fault = self._fault = self.stop.reason
         elif not good:
             adm._hold(xd, vd, qd, wd)
@@ -558,7 +558,7 @@ class VGACC:
         self._psi = (p0, p1, p2)
         return (phi * n0 + p0, phi * n1 + p1, phi * n2 + p2)
 
-    def _protective_backoff(self, t: float, filt) -> None:
+    def _protective_backoff(self, filt) -> None:
         """Latched stop: F_d = 0, back the reference off along the contact normal, then hold.
 
         Each tick proposes the next point ``stop_backoff_speed · dt`` farther along the normal (never past
