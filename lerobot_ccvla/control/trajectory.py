@@ -63,6 +63,7 @@ class TrajectoryLayer:
         if interpolation not in INTERPOLATIONS:
             raise ValueError(f"interpolation must be one of {INTERPOLATIONS}, got {interpolation!r}")
         self.interpolation = interpolation
+        self.revision = 0  # bumps whenever the plan changes (cache key of sample_block users)
         self._ready = False
 
     # -- setup ----------------------------------------------------------------------------------
@@ -83,7 +84,7 @@ class TrajectoryLayer:
         self._qseg: list[tuple[float, ...]] = []
         self._lseg: list[tuple[float, ...]] = []
         self._hold = (*p, *q, g, *w, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        self.revision = getattr(self, "revision", 0) + 1  # bumps whenever the plan changes
+        self.revision += 1
         self._ready = True
 
     def hold_current(self, t: float) -> None:
