@@ -88,11 +88,17 @@ if TYPE_CHECKING:
     import multiprocessing.context
     import multiprocessing.queues
 
-    from lerobot.datasets import LeRobotDataset
-
-    from lerobot_ccvla_sim.robot import CCVLAUR5eSim, CCVLAUR5eSimConfig
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+from lerobot_ccvla_sim.demo_recorder import (  # noqa: E402 - after the MUJOCO_GL default
+    EpisodeRecorder,
+    EpisodeResult,
+    dataset_features,
+    feature_signature,
+    robot_config,
+    task_description,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -136,19 +142,6 @@ class GenerateConfig:
 
 
 @dataclass
-class EpisodeResult:
-    """What one recorded episode was: ``frames`` at ``fps``; ``operator_done``/``success``/``protective_stop``
-    at its end."""
-
-    episode_index: int  # index in the final dataset = the robot's scene index
-    frames: int
-    done_frame: int | None  # first frame after which the operator was done / the robot stopped (None: never)
-    operator_done: bool
-    success: bool
-    protective_stop: bool
-
-
-@dataclass
 class GenerationReport:
     """Summary of a run: wall times in seconds."""
 
@@ -180,13 +173,6 @@ def default_max_episode_s(task: str) -> float:
     from lerobot_ccvla_sim.tasks import make_task
 
     return make_task(task).info.max_steps / schema.DEFAULT_FPS
-
-
-def task_description(task: str) -> str:
-    """The task string of every frame: the task's ``info.description`` (= the env's ``task_description``)."""
-    from lerobot_ccvla_sim.tasks import make_task
-
-    return make_task(task).info.description
 
 
 def validate(cfg: GenerateConfig) -> GenerateConfig:
@@ -226,155 +212,6 @@ def validate(cfg: GenerateConfig) -> GenerateConfig:
     if bad:
         raise GenerationError("; ".join(bad))
     return cfg
-
-
-# ------------------------------------------------------------------------------------------ devices, features
-def robot_config(cfg: GenerateConfig, channel: str) -> CCVLAUR5eSimConfig:
-    """The :class:`CCVLAUR5eSimConfig` lerobot-record would build from ``--robot.task/fps/image_size/seed``,
-    with the episode signal off (this loop starts every episode itself)."""
-    from lerobot_ccvla_sim.robot import CCVLAUR5eSimConfig
-
-    return CCVLAUR5eSimConfig(
-        task=cfg.task,
-        fps=cfg.fps,
-        image_size=cfg.image_size,
-        seed=cfg.seed,
-        episode_signal="none",
-        channel=channel,
-        **cfg.extra,
-    )
-
-
-def dataset_features(robot: CCVLAUR5eSim) -> dict[str, dict]:
-    """Dataset features of ``robot`` exactly as lerobot-record builds them (default processors, videos on)."""
-    from lerobot.datasets import aggregate_pipeline_dataset_features, create_initial_features
-    from lerobot.processor import make_default_processors
-    from lerobot.utils.feature_utils import combine_feature_dicts
-
-    teleop_action_processor, _, robot_observation_processor = make_default_processors()
-    return combine_feature_dicts(
-        aggregate_pipeline_dataset_features(
-            pipeline=teleop_action_processor,
-            initial_features=create_initial_features(action=robot.action_features),
-            use_videos=True,
-        ),
-        aggregate_pipeline_dataset_features(
-            pipeline=robot_observation_processor,
-            initial_features=create_initial_features(observation=robot.observation_features),
-            use_videos=True,
-        ),
-    )
-
-
-def feature_signature(features: dict[str, dict]) -> dict[str, tuple]:
-    """``{key: (dtype, shape, names)}`` of the user features (lerobot's index/timestamp columns and video
-    encoder info left out): what two datasets must share to be the same kind of data."""
-    from lerobot.utils.constants import DEFAULT_FEATURES
-
-    return {
-        k: (v["dtype"], tuple(v["shape"]), list(v["names"]) if v.get("names") is not None else None)
-        for k, v in features.items()
-        if k not in DEFAULT_FEATURES
-    }
-
-
-class EpisodeRecorder:
-    """One connected robot + shared teleop (scripted operator) that records whole episodes into a dataset.
-
-    Episode ``k`` = scene ``robot.episode_rng(k)``; frames are lerobot-record's frames (see the module
-    docstring); the episode ends ``hold_s`` after the operator is done or the robot stops, or at
-    ``max_episode_s``.
-    """
-
-    def __init__(self, cfg: GenerateConfig, channel: str | None = None) -> None:
-        from lerobot.processor import make_default_processors
-
-        from lerobot_ccvla_sim.robot import CCVLAUR5eSim
-        from lerobot_ccvla_sim.teleop import CCVLASharedTeleop, CCVLASharedTeleopConfig
-
-        self.cfg = cfg
-        channel = channel or f"ccvla_generate_demos_{os.getpid()}_{id(self)}"
-        self.robot = CCVLAUR5eSim(robot_config(cfg, channel))
-        self.teleop = CCVLASharedTeleop(CCVLASharedTeleopConfig(backend="scripted", channel=channel))
-        self.features = dataset_features(self.robot)
-        self.task = task_description(cfg.task)
-        self._teleop_action_processor, self._robot_action_processor, self._robot_observation_processor = (
-            make_default_processors()
-        )
-        self.hold_ticks = round(cfg.hold_s * cfg.fps)
-        self.max_ticks = max(1, round(cfg.max_episode_s * cfg.fps))
-        self.teleop.connect()  # lerobot-record's order: teleop, then robot
-        self.robot.connect()
-
-    def close(self) -> None:
-        """Disconnect the robot and the teleop."""
-        if self.robot.is_connected:
-            self.robot.disconnect()
-        if self.teleop.is_connected:
-            self.teleop.disconnect()
-
-    def create_dataset(self, root: Path) -> LeRobotDataset:
-        """A fresh write-mode LeRobotDataset at ``root`` (must not exist) with this robot's features."""
-        from lerobot.datasets import LeRobotDataset
-
-        dataset = LeRobotDataset.create(
-            self.cfg.repo_id,
-            self.cfg.fps,
-            root=root,
-            robot_type=self.robot.name,
-            features=self.features,
-            use_videos=True,
-            streaming_encoding=self.cfg.streaming_encoding,
-            # room for a whole episode: the unpaced loop may run ahead of the encoder threads, and a full
-            # queue would make lerobot drop frames (it only warns)
-            encoder_queue_maxsize=self.max_ticks + 1,
-            encoder_threads=self.cfg.encoder_threads,
-            video_backend="pyav",  # only for reading back; skips the torchcodec probe (no system FFmpeg here)
-        )
-        # what the robot adds to a lerobot-record dataset on the first tick (e.g. its rate contract), if any
-        write_info = getattr(self.robot, "write_rate_contract", None)
-        if write_info is not None:
-            write_info(dataset)
-        return dataset
-
-    def record(self, dataset: LeRobotDataset, index: int) -> EpisodeResult:
-        """Record episode ``index`` (scene ``index``) into ``dataset`` and save it as one episode."""
-        from lerobot.utils.constants import ACTION, OBS_STR
-        from lerobot.utils.feature_utils import build_dataset_frame
-
-        robot, teleop = self.robot, self.teleop
-        if robot.scene_index != index:  # the scene of connect() is scene config.episode_index = 0
-            robot.reset_scene(index)
-        robot._start_episode(index)  # the teleop restarts its scripted operator on the new episode serial
-        done_tick: int | None = None
-        ticks = 0
-        for tick in range(self.max_ticks):
-            obs = robot.get_observation()
-            obs_processed = self._robot_observation_processor(obs)
-            observation_frame = build_dataset_frame(dataset.features, obs_processed, prefix=OBS_STR)
-            act = teleop.get_action()
-            act_processed = self._teleop_action_processor((act, obs))
-            robot.send_action(self._robot_action_processor((act_processed, obs)))
-            action_frame = build_dataset_frame(dataset.features, act_processed, prefix=ACTION)
-            dataset.add_frame({**observation_frame, **action_frame, "task": self.task})
-            ticks = tick + 1
-            if done_tick is None and (teleop.operator_done or robot.protective_stop):
-                done_tick = tick
-            if done_tick is not None and tick - done_tick >= self.hold_ticks:
-                break
-        dataset.save_episode(parallel_encoding=False)
-        dropped = getattr(getattr(dataset.writer, "_streaming_encoder", None), "_dropped_frames", None) or {}
-        if any(dropped.values()):  # cannot happen with the queue above; never write a broken episode
-            raise RuntimeError(f"the video encoder dropped frames in episode {index}: {dropped}")
-        session = robot.session
-        return EpisodeResult(
-            episode_index=int(index),
-            frames=ticks,
-            done_frame=done_tick,
-            operator_done=bool(teleop.operator_done),
-            success=bool(session.task.is_success() and not session.protective_stop),
-            protective_stop=bool(session.protective_stop),
-        )
 
 
 # -------------------------------------------------------------------------------------------- worker side
@@ -586,25 +423,10 @@ def _chunk_roots(work: Path, n: int) -> list[Path]:
     return [work / "chunks" / f"chunk-{i:04d}" for i in range(n)]
 
 
-def _carry_meta_extras(sources: list[Path], merged: Path) -> None:
-    """Keep what lerobot's aggregation drops: top-level ``meta/info.json`` keys the sources add to lerobot's
-    own (e.g. the robot's rate contract; they must agree across sources) and extra ``meta/`` files of the
-    first source."""
+def _carry_meta_files(sources: list[Path], merged: Path) -> None:
+    """Copy the extra ``meta/`` files of the first source that lerobot's aggregation drops (the robot's rate
+    contract, :data:`lerobot_ccvla.schema.CONTRACT_FILE`)."""
     dst_meta = merged / "meta"
-    dst_info = json.loads((dst_meta / "info.json").read_text())
-    extras: dict[str, Any] = {}
-    for src in sources:
-        for k, v in json.loads((src / "meta" / "info.json").read_text()).items():
-            if k in dst_info:
-                continue
-            if k in extras and extras[k] != v:
-                raise GenerationError(
-                    f"the datasets to merge disagree on info.json[{k!r}]: {extras[k]} vs {v} ({src}); "
-                    "--resume needs the settings the dataset was recorded with"
-                )
-            extras.setdefault(k, v)
-    if extras:
-        (dst_meta / "info.json").write_text(json.dumps({**dst_info, **extras}, indent=4))
     for f in (sources[0] / "meta").iterdir():
         if f.is_file() and not (dst_meta / f.name).exists():
             shutil.copy2(f, dst_meta / f.name)
@@ -669,7 +491,7 @@ def generate(cfg: GenerateConfig) -> GenerationReport:
         sources += _chunk_roots(work, len(chunks))
         t_finish = time.perf_counter()
         merged = work / "dataset"
-        _carry_meta_extras(sources, merged)
+        _carry_meta_files(sources, merged)
         info = json.loads((merged / "meta" / "info.json").read_text())
         expected = (first + cfg.num_episodes, previous_frames + sum(r.frames for r in results))
         if (info["total_episodes"], info["total_frames"]) != expected:
