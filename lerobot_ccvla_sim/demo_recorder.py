@@ -54,8 +54,9 @@ def robot_config(cfg: GenerateConfig, channel: str) -> CCVLAUR5eSimConfig:
     )
 
 
-def dataset_features(robot: CCVLAUR5eSim) -> dict[str, dict]:
-    """Dataset features of ``robot`` exactly as lerobot-record builds them (default processors, videos on)."""
+def dataset_features(robot: CCVLAUR5eSim, use_videos: bool = True) -> dict[str, dict]:
+    """Dataset features of ``robot`` exactly as lerobot-record builds them (default processors; cameras as
+    video, or as images with ``use_videos=False`` = ``--dataset.video=false``)."""
     from lerobot.datasets import aggregate_pipeline_dataset_features, create_initial_features
     from lerobot.processor import make_default_processors
     from lerobot.utils.feature_utils import combine_feature_dicts
@@ -65,12 +66,12 @@ def dataset_features(robot: CCVLAUR5eSim) -> dict[str, dict]:
         aggregate_pipeline_dataset_features(
             pipeline=teleop_action_processor,
             initial_features=create_initial_features(action=robot.action_features),
-            use_videos=True,
+            use_videos=use_videos,
         ),
         aggregate_pipeline_dataset_features(
             pipeline=robot_observation_processor,
             initial_features=create_initial_features(observation=robot.observation_features),
-            use_videos=True,
+            use_videos=use_videos,
         ),
     )
 
@@ -105,7 +106,7 @@ class EpisodeRecorder:
         channel = channel or f"ccvla_generate_demos_{os.getpid()}_{id(self)}"
         self.robot = CCVLAUR5eSim(robot_config(cfg, channel))
         self.teleop = CCVLASharedTeleop(CCVLASharedTeleopConfig(backend="scripted", channel=channel))
-        self.features = dataset_features(self.robot)
+        self.features = dataset_features(self.robot, use_videos=cfg.video)
         self.task = task_description(cfg.task)
         self._teleop_action_processor, self._robot_action_processor, self._robot_observation_processor = (
             make_default_processors()
@@ -132,8 +133,8 @@ class EpisodeRecorder:
             root=root,
             robot_type=self.robot.name,
             features=self.features,
-            use_videos=True,
-            streaming_encoding=self.cfg.streaming_encoding,
+            use_videos=self.cfg.video,
+            streaming_encoding=self.cfg.streaming_encoding and self.cfg.video,
             # room for a whole episode: the unpaced loop may run ahead of the encoder threads, and a full
             # queue would make lerobot drop frames (it only warns)
             encoder_queue_maxsize=self.max_ticks + 1,

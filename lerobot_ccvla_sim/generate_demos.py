@@ -132,6 +132,8 @@ class GenerateConfig:
     resume: bool = False  # append to an existing dataset at root (--resume)
     overwrite: bool = False  # replace an existing dataset at root once the new one is finished (--overwrite)
     streaming_encoding: bool = True  # encode video while recording (False: PNG frames, then encode)
+    video: bool = True  # cameras as AV1 video (lerobot's default); False: PNG frames, lerobot-record's
+    # --dataset.video=false (larger on disk, but lerobot-train decodes a PNG ~50x faster than a video seek)
     encoder_threads: int | None = 1  # encoder threads per camera (None: the codec's default)
     chunks_per_worker: int = 1  # episode blocks per worker (each block is one temp dataset to merge: ~0.5 s)
     # Worker start method: None = "fork" on Linux (workers inherit the imports: fast), else "spawn". Fork only
@@ -577,6 +579,19 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_false",
         help="write PNG frames and encode each episode afterwards (lerobot-record's default path)",
     )
+    ap.add_argument(
+        "--no-video",
+        dest="video",
+        action="store_false",
+        help="store camera frames as PNG images, not video (lerobot-record's --dataset.video=false): "
+        "training decodes them much faster",
+    )
+    ap.add_argument(
+        "--physics-variation",
+        choices=("none", "hidden"),
+        default="none",
+        help="hidden per-episode physics (--robot.physics_variation; see the README)",
+    )
     ap.add_argument("--history-len", type=int, default=None, help="wrench-history entries (robot default 10)")
     ap.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     return ap
@@ -585,7 +600,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    extra = {} if args.history_len is None else {"history_len": args.history_len}
+    extra: dict[str, Any] = {} if args.history_len is None else {"history_len": args.history_len}
+    if args.physics_variation != "none":
+        extra["physics_variation"] = args.physics_variation
     cfg = GenerateConfig(
         task=args.task,
         num_episodes=args.num_episodes,
@@ -600,6 +617,7 @@ def main(argv: list[str] | None = None) -> int:
         resume=args.resume,
         overwrite=args.overwrite,
         streaming_encoding=args.streaming_encoding,
+        video=args.video,
         progress=args.progress,
         extra=extra,
     )

@@ -23,13 +23,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import time
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
+from lerobot_ccvla_sim.experiments.results import wilson
 from lerobot_ccvla_sim.experts import make_expert
 from lerobot_ccvla_sim.experts.blind import (
     average_decisions,
@@ -39,17 +39,6 @@ from lerobot_ccvla_sim.experts.blind import (
 )
 from lerobot_ccvla_sim.session import SessionConfig, SimSession
 from lerobot_ccvla_sim.tasks import PHYSICS_VARIATIONS, available_tasks, make_task
-
-
-def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """95 % (z = 1.96) Wilson score interval (low, high) of a binomial proportion; (0, 1) for n = 0."""
-    if n == 0:
-        return 0.0, 1.0
-    p = successes / n
-    den = 1.0 + z * z / n
-    centre = (p + z * z / (2 * n)) / den
-    half = z * math.sqrt(p * (1.0 - p) / n + z * z / (4 * n * n)) / den
-    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 def _run(

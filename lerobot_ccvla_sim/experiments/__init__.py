@@ -1,0 +1,1 @@
+"""Experiments run through lerobot's own CLIs: resumable plans and result tables."""

@@ -1,0 +1,254 @@
+"""Does force help? CC-VLA vs π0 vs π0 with force, trained on demonstrations, evaluated closed-loop.
+
+::
+
+    python -m lerobot_ccvla_sim.experiments.force_matters --work-dir outputs/force_matters          # all
+    python -m lerobot_ccvla_sim.experiments.force_matters --work-dir outputs/fm --families pb --dry-run
+
+Everything goes through the project's CLIs, one command at a time (:mod:`.pipeline`: resumable, a finished
+step is skipped, an interrupted one restarts from nothing):
+
+1. demonstrations with ``ccvla-generate-demos`` under hidden physics (``--physics-variation hidden``), seeds
+   from 0, at the paper's counts: 50 per task, 100 for PI, at the demonstrated heights only (PB-base, PI-base,
+   OW-base, WB-base), so PB-OOD, PI-pro and WB-OOD stay out of distribution;
+2. per task family, with ``lerobot-train`` and the same budget (steps × batch) for every method:
+
+   * ``ccvla``: stage I (``--policy.stage=1``, ``--stage1-steps``), then stage II initialised from it
+     (``--stage2-steps``);
+   * ``pi0``: no force in its input, ``--stage1-steps`` + ``--stage2-steps`` steps;
+   * ``pi0_force``: the wrench in the state (``--policy.variant=pi0_force_state``), same steps;
+
+3. ``lerobot-eval`` of every method on each condition of its family (``--episodes`` episodes, ``--seed``
+   ≥ 1000 so no evaluation scene was a demonstration; hidden physics on), with its metrics JSONL;
+4. the table of :mod:`.results` over what is finished.
+
+The CPU recipe (tiny preset; learning rate, chunk and replanning settings) is the module's defaults, chosen by
+the experiments in the README's Results section.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from lerobot_ccvla_sim.experiments.pipeline import Step, StepFailed, describe, run_steps
+from lerobot_ccvla_sim.experiments.results import discover, format_table
+
+
+@dataclass(frozen=True)
+class Family:
+    """A task family: the condition its demonstrations come from and the conditions it is evaluated on."""
+
+    demo_task: str
+    demos: int
+    eval_conditions: tuple[str, ...]
+
+
+FAMILIES: dict[str, Family] = {
+    "pb": Family("pb_base", 50, ("pb_base", "pb_ood")),
+    "pi": Family("pi_base", 100, ("pi_base", "pi_pro")),
+    "ow": Family("ow_base", 50, ("ow_base",)),
+    "wb": Family("wb_base", 50, ("wb_base", "wb_ood")),
+}
+METHODS = ("ccvla", "pi0", "pi0_force")
+
+# Planned wall times on two cores, measured on this recipe (s per unit).
+TRAIN_S_PER_STEP = 0.2
+EVAL_S_PER_EPISODE = {"pb": 3.0, "pi": 6.0, "ow": 7.0, "wb": 6.0}
+DEMO_S_PER_EPISODE = {"pb": 1.0, "pi": 1.5, "ow": 2.0, "wb": 2.0}
+
+
+@dataclass
+class Recipe:
+    """The training recipe shared by every method (CLI flags of this module)."""
+
+    model_size: str = "tiny"
+    lr: float = 1e-3
+    decay_lr: float = 1e-4
+    warmup_steps: int = 200
+    chunk_size: int = 20
+    n_action_steps: int = 5
+    batch_size: int = 8
+    stage1_steps: int = 2000
+    stage2_steps: int = 1000
+    num_workers: int = 1
+
+
+def _exe(name: str) -> str:
+    """A console script of this interpreter's environment (falls back to PATH)."""
+    path = Path(sys.executable).with_name(name)
+    return str(path) if path.exists() else name
+
+
+def demo_step(work: Path, fam_id: str, fam: Family) -> Step:
+    root = work / "data" / fam_id
+    return Step(
+        name=f"demos/{fam_id}",
+        cmd=[
+            _exe("ccvla-generate-demos"),
+            f"--task={fam.demo_task}",
+            f"--num-episodes={fam.demos}",
+            f"--root={root}",
+            f"--repo-id=local/ccvla_{fam_id}",
+            "--physics-variation=hidden",
+            "--seed=0",
+            "--overwrite",
+            "--no-progress",
+        ],
+        out_dir=root,
+        estimate_s=fam.demos * DEMO_S_PER_EPISODE[fam_id],
+    )
+
+
+def train_step(
+    work: Path, fam_id: str, name: str, variant: str, stage: int, steps: int, r: Recipe, init: Path | None
+) -> Step:
+    out = work / "train" / fam_id / name
+    cmd = [
+        _exe("lerobot-train"),
+        "--policy.type=ccvla",
+        f"--policy.model_size={r.model_size}",
+        f"--policy.variant={variant}",
+        f"--policy.stage={stage}",
+        "--policy.device=cpu",
+        f"--policy.optimizer_lr={r.lr}",
+        f"--policy.scheduler_warmup_steps={r.warmup_steps}",
+        f"--policy.scheduler_decay_steps={steps}",
+        f"--policy.scheduler_decay_lr={r.decay_lr}",
+        f"--policy.chunk_size={r.chunk_size}",
+        f"--policy.n_action_steps={r.n_action_steps}",
+        f"--dataset.repo_id=local/ccvla_{fam_id}",
+        f"--dataset.root={work / 'data' / fam_id}",
+        "--dataset.video_backend=pyav",
+        f"--batch_size={r.batch_size}",
+        f"--num_workers={r.num_workers}",
+        f"--steps={steps}",
+        "--log_freq=100",
+        f"--save_freq={max(1, steps // 2)}",
+        f"--output_dir={out}",
+        "--wandb.enable=false",
+    ]
+    if init is not None:
+        cmd.append(f"--policy.init_from={init}")
+    return Step(name=f"train/{fam_id}/{name}", cmd=cmd, out_dir=out, estimate_s=steps * TRAIN_S_PER_STEP + 30)
+
+
+def pretrained(train: Step) -> Path:
+    return Path(train.out_dir) / "checkpoints" / "last" / "pretrained_model"
+
+
+def eval_step(
+    work: Path, fam_id: str, method: str, condition: str, policy: Path, episodes: int, seed: int
+) -> Step:
+    out = work / "eval" / method / condition
+    return Step(
+        name=f"eval/{method}/{condition}",
+        cmd=[
+            _exe("lerobot-eval"),
+            f"--policy.path={policy}",
+            "--policy.device=cpu",
+            "--env.type=ccvla_sim",
+            f"--env.task={condition}",
+            "--env.physics_variation=hidden",
+            f"--env.metrics_path={out / 'metrics.jsonl'}",
+            f"--eval.n_episodes={episodes}",
+            "--eval.batch_size=2",
+            f"--seed={seed}",
+            f"--output_dir={out}",
+        ],
+        out_dir=out,
+        estimate_s=episodes * EVAL_S_PER_EPISODE[fam_id] + 20,
+    )
+
+
+def build_plan(
+    work: Path, families: list[str], methods: list[str], r: Recipe, episodes: int, seed: int
+) -> list[Step]:
+    """Every step of the experiment, in the order it runs (each family: demos, trainings, evaluations)."""
+    steps: list[Step] = []
+    budget = r.stage1_steps + r.stage2_steps
+    for fam_id in families:
+        fam = FAMILIES[fam_id]
+        steps.append(demo_step(work, fam_id, fam))
+        policies: dict[str, Path] = {}
+        if "ccvla" in methods:
+            s1 = train_step(work, fam_id, "ccvla_stage1", "ccvla", 1, r.stage1_steps, r, None)
+            s2 = train_step(work, fam_id, "ccvla_stage2", "ccvla", 2, r.stage2_steps, r, pretrained(s1))
+            steps += [s1, s2]
+            policies["ccvla"] = pretrained(s2)
+        for method, variant in (("pi0", "pi0"), ("pi0_force", "pi0_force_state")):
+            if method in methods:
+                t = train_step(work, fam_id, method, variant, 1, budget, r, None)
+                steps.append(t)
+                policies[method] = pretrained(t)
+        for method, path in policies.items():
+            for condition in fam.eval_conditions:
+                steps.append(eval_step(work, fam_id, method, condition, path, episodes, seed))
+    return steps
+
+
+def _csv(choices: tuple[str, ...] | dict) -> callable:
+    def parse(text: str) -> list[str]:
+        vals = [v.strip() for v in text.split(",") if v.strip()]
+        bad = [v for v in vals if v not in choices]
+        if bad or not vals:
+            raise argparse.ArgumentTypeError(f"{bad or text!r}: pick from {', '.join(choices)}")
+        return vals
+
+    return parse
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--work-dir", type=Path, required=True, help="datasets, checkpoints, evaluations, logs")
+    ap.add_argument("--families", type=_csv(tuple(FAMILIES)), default=list(FAMILIES), help="pb,pi,ow,wb")
+    ap.add_argument("--methods", type=_csv(METHODS), default=list(METHODS), help="ccvla,pi0,pi0_force")
+    ap.add_argument("--episodes", type=int, default=50, help="evaluation episodes per condition")
+    ap.add_argument("--seed", type=int, default=1000, help="lerobot-eval --seed (>= 1000)")
+    d = Recipe()
+    ap.add_argument("--stage1-steps", type=int, default=d.stage1_steps, help="CC-VLA stage I steps")
+    ap.add_argument("--stage2-steps", type=int, default=d.stage2_steps, help="CC-VLA stage II steps")
+    ap.add_argument("--lr", type=float, default=d.lr, help="peak learning rate (cosine decay to --decay-lr)")
+    ap.add_argument("--decay-lr", type=float, default=d.decay_lr, help="final learning rate")
+    ap.add_argument("--chunk-size", type=int, default=d.chunk_size, help="actions predicted per inference")
+    ap.add_argument("--n-action-steps", type=int, default=d.n_action_steps, help="actions run per inference")
+    ap.add_argument("--dry-run", action="store_true", help="print the plan and exit")
+    ap.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
+    args = ap.parse_args(argv)
+    if args.seed < 1000:
+        ap.error(f"--seed {args.seed} overlaps the demonstration seeds [0, 1000): use >= 1000")
+    recipe = Recipe(
+        lr=args.lr,
+        decay_lr=args.decay_lr,
+        chunk_size=args.chunk_size,
+        n_action_steps=args.n_action_steps,
+        stage1_steps=args.stage1_steps,
+        stage2_steps=args.stage2_steps,
+    )
+    work = args.work_dir.resolve()
+    steps = build_plan(work, args.families, args.methods, recipe, args.episodes, args.seed)
+    if args.dry_run:
+        print(describe(steps))
+        return 0
+    if shutil.which(_exe("lerobot-train")) is None and not Path(_exe("lerobot-train")).exists():
+        print("lerobot-train is not on PATH: activate the project's virtualenv", file=sys.stderr)
+        return 2
+    try:
+        run_steps(steps, work / "logs", progress=args.progress)
+    except StepFailed as e:
+        print(e, file=sys.stderr)
+        return 1
+    finally:
+        cells = discover(work)
+        if cells:
+            table = format_table(cells)
+            (work / "results.md").write_text(table + "\n")
+            print(table)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

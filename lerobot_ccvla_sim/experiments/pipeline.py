@@ -1,0 +1,105 @@
+"""A resumable, serial runner for experiment plans of CLI commands (generate, train, evaluate).
+
+A plan is a list of :class:`Step`: a command and the directory it fills. The runner
+
+* runs the steps one after another (two trainings or evaluations on two cores slow each other ≈ 7×);
+* marks a finished step with ``<out_dir>/.ccvla_step_done.json`` (wall time, command) and skips it next time;
+* restarts an unfinished step cleanly: its directory is removed before it runs again, so an interrupted
+  ``lerobot-train`` or ``lerobot-eval`` never leaves half a result behind that a later step could read;
+* writes each step's stdout and stderr to ``<log_dir>/<name>.log`` and shows a progress bar over the steps;
+* prints the planned and the actual wall time of each step and of the plan.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shlex
+import shutil
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tqdm import tqdm
+
+DONE_MARKER = ".ccvla_step_done.json"
+
+
+class StepFailed(RuntimeError):
+    """A step's command exited with a non-zero status."""
+
+
+@dataclass
+class Step:
+    """One command of a plan."""
+
+    name: str  # unique, also the log file's name ("/" allowed: sub-folders)
+    cmd: list[str]  # argv; run with the plan's environment
+    out_dir: Path  # the directory the command fills (removed before a re-run)
+    estimate_s: float  # planned wall time on the reference machine (2 cores)
+    env: dict[str, str] = field(default_factory=dict)  # extra environment variables
+
+    @property
+    def marker(self) -> Path:
+        return Path(self.out_dir) / DONE_MARKER
+
+    def is_done(self) -> bool:
+        return self.marker.exists()
+
+
+def _fmt_s(s: float) -> str:
+    return f"{s / 60:.1f} min" if s >= 60 else f"{s:.0f} s"
+
+
+def describe(steps: list[Step]) -> str:
+    """The plan as a table: step, done/todo, planned time; total of what is left."""
+    names = {s.name for s in steps}
+    if len(names) != len(steps):
+        raise ValueError("step names must be unique")
+    rows = [f"{'step':<44} {'status':<6} {'planned':>10}"]
+    left = 0.0
+    for s in steps:
+        done = s.is_done()
+        left += 0.0 if done else s.estimate_s
+        rows.append(f"{s.name:<44} {'done' if done else 'todo':<6} {_fmt_s(s.estimate_s):>10}")
+    rows.append(f"{'left to run':<51} {_fmt_s(left):>10}")
+    return "\n".join(rows)
+
+
+def run_steps(steps: list[Step], log_dir: Path, progress: bool = True) -> dict[str, float]:
+    """Run every step that is not done; return ``{name: wall seconds}`` of the steps run now.
+
+    Raises :class:`StepFailed` (naming the log) at the first failing step; the steps before it stay done.
+    """
+    print(describe(steps), flush=True)
+    todo = [s for s in steps if not s.is_done()]
+    walls: dict[str, float] = {}
+    bar = tqdm(total=len(todo), desc="experiment", unit="step", disable=not progress)
+    try:
+        for s in todo:
+            bar.set_postfix_str(s.name)
+            log = Path(log_dir) / f"{s.name}.log"
+            log.parent.mkdir(parents=True, exist_ok=True)
+            if Path(s.out_dir).exists():
+                shutil.rmtree(s.out_dir)  # an interrupted run: start it again from nothing
+            Path(s.out_dir).parent.mkdir(parents=True, exist_ok=True)
+            t0 = time.perf_counter()
+            with open(log, "w", encoding="utf-8") as f:
+                f.write("$ " + shlex.join(s.cmd) + "\n")
+                f.flush()
+                rc = subprocess.call(s.cmd, stdout=f, stderr=subprocess.STDOUT, env={**os.environ, **s.env})
+            wall = time.perf_counter() - t0
+            if rc != 0:
+                tail = log.read_text(encoding="utf-8", errors="replace")[-2000:]
+                raise StepFailed(f"step {s.name} failed (rc {rc}); log {log}:\n{tail}")
+            Path(s.out_dir).mkdir(parents=True, exist_ok=True)
+            s.marker.write_text(json.dumps({"wall_s": wall, "cmd": s.cmd}, indent=1))
+            walls[s.name] = wall
+            bar.update(1)
+            tqdm.write(f"{s.name}: {_fmt_s(wall)} (planned {_fmt_s(s.estimate_s)})")
+    finally:
+        bar.close()
+    planned = sum(s.estimate_s for s in todo if s.name in walls)
+    print(f"ran {len(walls)} steps: {_fmt_s(sum(walls.values()))} (planned {_fmt_s(planned)})", flush=True)
+    return walls

@@ -1,0 +1,107 @@
+"""The experiment runner (resume, clean restart), the result table and the force-matters plan."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+from lerobot_ccvla_sim.experiments import force_matters, results
+from lerobot_ccvla_sim.experiments.pipeline import DONE_MARKER, Step, StepFailed, run_steps
+
+
+def _writer(out: Path, text: str, fail: bool = False) -> list[str]:
+    code = f"import pathlib; p = pathlib.Path({str(out)!r}); p.mkdir(parents=True, exist_ok=True); "
+    code += f"(p / 'partial').write_text('x'); (p / 'result.txt').write_text({text!r})"
+    if fail:
+        code += "; raise SystemExit(3)"
+    return [sys.executable, "-c", code]
+
+
+def test_runner_skips_finished_steps_and_restarts_failed_ones_cleanly(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    steps = [Step("a", _writer(a, "A"), a, 1.0), Step("b", _writer(b, "B", fail=True), b, 1.0)]
+    with pytest.raises(StepFailed, match=r"step b failed \(rc 3\)"):
+        run_steps(steps, tmp_path / "logs", progress=False)
+    assert (a / DONE_MARKER).exists() and not (b / DONE_MARKER).exists()
+    assert "$ " in (tmp_path / "logs" / "b.log").read_text()
+
+    (a / "result.txt").write_text("kept")  # a finished step is not run again
+    (b / "stale").write_text("from the interrupted run")
+    steps[1] = Step("b", _writer(b, "B"), b, 1.0)
+    walls = run_steps(steps, tmp_path / "logs", progress=False)
+    assert list(walls) == ["b"]
+    assert (a / "result.txt").read_text() == "kept"
+    assert (b / "result.txt").read_text() == "B" and not (b / "stale").exists()
+    assert json.loads((b / DONE_MARKER).read_text())["cmd"] == steps[1].cmd
+
+
+def test_wilson_interval_matches_the_closed_form():
+    lo, hi = results.wilson(25, 50)
+    assert lo == pytest.approx(0.3664, abs=1e-4) and hi == pytest.approx(0.6336, abs=1e-4)
+    lo, hi = results.wilson(0, 50)
+    assert lo == 0.0 and hi == pytest.approx(0.0713, abs=1e-4)
+    lo, hi = results.wilson(50, 50)
+    assert hi == 1.0 and lo == pytest.approx(0.9287, abs=1e-4)
+
+
+def _cell_dir(root: Path, method: str, cond: str, rows: list[dict], pc: float | None) -> Path:
+    d = root / "eval" / method / cond
+    d.mkdir(parents=True)
+    (d / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    if pc is not None:
+        (d / "eval_info.json").write_text(
+            json.dumps({"overall": {"n_episodes": len(rows), "pc_success": pc}})
+        )
+    return d
+
+
+def test_result_table_counts_success_stops_and_force_error(tmp_path):
+    rows = [{"success": 1.0, "protective_stop": 0.0, "force_tracking_error": 0.04}] * 3
+    rows += [{"success": 0.0, "protective_stop": 1.0, "force_tracking_error": 0.10}]
+    _cell_dir(tmp_path, "ccvla", "wb_base", rows, pc=75.0)
+    _cell_dir(tmp_path, "pi0", "pb_base", [{"success": 0.0, "protective_stop": 0.0}] * 2, pc=0.0)
+    cells = results.discover(tmp_path)
+    wb = next(c for c in cells if c.condition == "wb_base")
+    assert (wb.episodes, wb.successes, wb.stops) == (4, 3, 1)
+    assert wb.force_error_pct == pytest.approx(5.5)
+    table = results.format_table(cells)
+    assert "| ccvla |" in table and "75 [" in table and "stop 25" in table and "F err 5.5 %" in table
+    assert "| pi0 |" in table and "0 [0–" in table
+
+
+def test_result_table_refuses_metrics_that_disagree_with_lerobot_eval(tmp_path):
+    _cell_dir(tmp_path, "pi0", "pb_base", [{"success": 1.0}, {"success": 0.0}], pc=100.0)
+    with pytest.raises(ValueError, match="pc_success is 100"):
+        results.discover(tmp_path)
+
+
+def test_force_matters_plan_matches_budgets_and_keeps_eval_seeds_apart(tmp_path):
+    r = force_matters.Recipe(stage1_steps=300, stage2_steps=100)
+    steps = force_matters.build_plan(tmp_path, ["pb", "pi"], list(force_matters.METHODS), r, 50, 1000)
+    names = [s.name for s in steps]
+    assert names[0] == "demos/pb" and "demos/pi" in names
+    budgets: dict[str, int] = {}
+    for s in steps:
+        if s.name.startswith("train/pb/"):
+            method = "ccvla" if "ccvla" in s.name else s.name.rsplit("/", 1)[1]
+            steps_arg = next(a for a in s.cmd if a.startswith("--steps="))
+            budgets[method] = budgets.get(method, 0) + int(steps_arg.split("=")[1])
+    assert budgets == {"ccvla": 400, "pi0": 400, "pi0_force": 400}
+    stage2 = next(s for s in steps if s.name == "train/pb/ccvla_stage2")
+    assert any(a.startswith("--policy.init_from=") and "ccvla_stage1" in a for a in stage2.cmd)
+    evals = [s for s in steps if s.name.startswith("eval/")]
+    assert {s.name for s in evals} >= {"eval/ccvla/pb_ood", "eval/pi0/pi_pro", "eval/pi0_force/pb_base"}
+    for s in evals:
+        assert "--seed=1000" in s.cmd and "--env.physics_variation=hidden" in s.cmd
+        assert names.index(s.name) > names.index(f"demos/{s.name.split('/')[2][:2]}")
+    demo = next(s for s in steps if s.name == "demos/pi")
+    assert "--num-episodes=100" in demo.cmd and "--task=pi_base" in demo.cmd
+
+
+def test_force_matters_refuses_demo_seeds_for_evaluation(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        force_matters.main(["--work-dir", str(tmp_path), "--seed", "10", "--dry-run"])
+    assert "overlaps the demonstration seeds" in capsys.readouterr().err
