@@ -37,6 +37,9 @@ VARIANTS: dict[str, tuple[bool, bool, bool, bool]] = {
 }
 
 
+STAGE2_TRAINABLE = ("new", "all")  # what stage II trains: the new force branch only, or everything
+
+
 @PreTrainedConfig.register_subclass("ccvla")
 @dataclass
 class CCVLAConfig(PI0Config):
@@ -52,6 +55,9 @@ class CCVLAConfig(PI0Config):
     init_from: str | None = None
     # Freeze the whole PaliGemma VLM (vision + language); trains the action expert and the new modules.
     freeze_vlm: bool = False
+    # What stage II trains: "new" = only the force encoders, fusion projection and MoE branch, the stage-I
+    # network frozen (the paper), or "all" = every parameter.
+    stage2_trainable: str = "new"
 
     # Samples in the wrench history (must match the dataset's wrench_history.* names).
     history_len: int = schema.DEFAULT_HISTORY_LEN
@@ -143,6 +149,10 @@ class CCVLAConfig(PI0Config):
             raise ValueError(
                 f"variant {self.variant!r} is single-stage: use --policy.stage=1 (got stage={self.stage}); "
                 "two-stage variants are ccvla and ccvla_no_history"
+            )
+        if self.stage2_trainable not in STAGE2_TRAINABLE:
+            raise ValueError(
+                f"stage2_trainable must be one of {STAGE2_TRAINABLE}, got {self.stage2_trainable!r}"
             )
         if len(self.image_resolution) != 2 or self.image_resolution[0] != self.image_resolution[1]:
             raise ValueError(f"image_resolution must be square (H, W), got {self.image_resolution}")

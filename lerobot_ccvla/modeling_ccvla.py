@@ -18,16 +18,19 @@ the other way round, and ``action_out_proj`` maps each action token to a velocit
    force (the VLM prefix stays a vision-language encoder and its KV cache is unchanged).
 3. **Cross-modal fusion expert → action output** (force variants): ``action_out_proj`` becomes a
    :class:`MoEResidualLinear`: ``linear(x) + Σ_top-k gate_e · expert_e(x)`` per action token ``x``.
-   The router sees ``[LayerNorm(mean-pooled prefix embeddings), LayerNorm(force tokens)]`` (the
-   pooled prefix = SigLIP image features and language embeddings, stashed by ``embed_prefix``), so
-   experts are picked by task/phase (vision-language) and contact state (force). The experts' last
-   layers are zero-initialised: the residual is exactly 0 at insertion.
+   The router sees ``[LayerNorm(pooled VLM output), LayerNorm(force tokens)]``: the pooled output is
+   the mask-weighted mean of PaliGemma's last hidden states over the prefix, i.e. the image and
+   language tokens *after* the VLM has fused them (the paper's "vision-language fused feature"),
+   taken by a forward hook on the VLM's final norm in the same pass pi0 already runs (the joint
+   prefix+suffix pass in training, the prefix pass that fills the KV cache at inference). Experts
+   are thus picked by instruction and scene (vision-language) and by contact state (force). The
+   experts' last layers are zero-initialised: the residual is exactly 0 at insertion.
 
 Both force paths are exact zeros at initialisation, so a stage-II model initialised from a stage-I
 checkpoint predicts exactly the stage-I chunk for the same noise. The MoE load-balancing and
 router z-losses are added to the flow-matching loss, and the expert load is logged.
 
-Per-call inputs (force tokens, pooled prefix) are stashed on ``self.model`` by
+Per-call inputs (force tokens, the prefix padding mask) are stashed on ``self.model`` by
 :meth:`CCVLAPytorch.force_context` around ``forward`` / ``predict_action_chunk`` (pi0's methods
 have no slot for extra inputs); every new module lives under ``self.model`` so checkpoints load.
 With ``gradient_checkpointing``, the router context is pinned to each checkpointed call so that
@@ -248,8 +251,14 @@ class CCVLAPytorch(PI0Pytorch):
                 zero_init_output=True,
             )
         self._force_feature: Tensor | None = None
-        self._vl_pooled: Tensor | None = None
+        self._prefix_pad_masks: Tensor | None = None
+        self._fused_prefix: Tensor | None = None  # the VLM's normed prefix output of this call (B, L, W_vlm)
         self._suffix_delta: Tensor | None = None
+        if self.force_enabled:
+            # pi0 calls the backbone's forward() directly (no module hooks); its VLM's final norm is called
+            # as a module in every pass that runs the prefix, and only there
+            vlm_norm = self.paligemma_with_expert.paligemma.model.language_model.norm
+            vlm_norm.register_forward_hook(self._route_on_fused_prefix)
 
         if config.compile_model:
             torch.set_float32_matmul_precision("high")
@@ -269,6 +278,8 @@ class CCVLAPytorch(PI0Pytorch):
         the recomputation (and the forward's ``aux`` kept), so both passes compute the same function.
         """
         layer = self.action_out_proj
+        if self.force_enabled:
+            self._ensure_router_context()
         ctx = layer.router_context if isinstance(layer, MoEResidualLinear) else None
         if ctx is None or not (self.gradient_checkpointing_enabled and self.training):
             return super()._apply_checkpoint(func, *args, **kwargs)
@@ -307,33 +318,60 @@ class CCVLAPytorch(PI0Pytorch):
         try:
             yield
         finally:
-            self._force_feature = self._vl_pooled = self._suffix_delta = None
+            self._force_feature = self._prefix_pad_masks = self._fused_prefix = self._suffix_delta = None
             self.action_out_proj.set_router_context(None)
             self.action_out_proj._eval_cache = None
 
     def embed_prefix(self, images, img_masks, lang_tokens, lang_masks) -> tuple[Tensor, Tensor, Tensor]:
-        """pi0's prefix; also stashes the mask-weighted mean of the prefix embeddings ``(B, W_vlm)``."""
+        """pi0's prefix; also stashes its padding mask ``(B, L)`` for pooling the VLM's output."""
         embs, pad_masks, att_masks = super().embed_prefix(images, img_masks, lang_tokens, lang_masks)
         if self.force_enabled:
-            m = pad_masks.to(torch.float32)[..., None]
-            self._vl_pooled = (embs.float() * m).sum(dim=1) / m.sum(dim=1).clamp_min(1.0)
+            self._prefix_pad_masks = pad_masks
         return embs, pad_masks, att_masks
 
+    def pooled_prefix_output(self, prefix_out: Tensor) -> Tensor:
+        """Mask-weighted mean ``(B, W_vlm)`` of the VLM's last hidden states ``(B, L, W_vlm)`` (float32)."""
+        m = self._prefix_pad_masks.to(torch.float32)[..., None]
+        return (prefix_out.float() * m).sum(dim=1) / m.sum(dim=1).clamp_min(1.0)
+
+    def _route_on_fused_prefix(self, module: nn.Module, args: Any, output: Any) -> None:
+        """Forward hook of the VLM's final norm: set the MoE router context from the fused prefix output.
+
+        ``output`` is the normed last hidden state of the prefix ``(B, L, W_vlm)`` (with the norm's gate
+        when it returns a tuple). The denoising steps (cached prefix) never run this norm and keep the
+        context of the chunk's prefix pass. Outside :meth:`force_context` (e.g. a gradient-checkpoint
+        recomputation during backward) it does nothing.
+        """
+        if self._force_feature is not None:  # only a reference: no autograd op inside a checkpointed region
+            self._fused_prefix = output[0] if isinstance(output, tuple) else output
+
+    def _ensure_router_context(self) -> None:
+        """Once per call, after the prefix pass: router context = [norm(pooled fused prefix), norm(force)].
+
+        Called where pi0 continues after the VLM has run (the next ``_apply_checkpoint`` in training,
+        ``embed_suffix`` of the first denoising step at inference), outside any checkpointed region, so a
+        gradient-checkpoint recomputation sees the same graph as the forward."""
+        layer = self.action_out_proj
+        if self._fused_prefix is None or self._force_feature is None or layer.router_context is not None:
+            return
+        vl = self.router_vl_norm(self.pooled_prefix_output(self._fused_prefix))
+        layer.set_router_context(torch.cat([vl, self.router_force_norm(self._force_feature)], dim=-1))
+
     def embed_suffix(self, state, noisy_actions, timestep):  # noqa: ANN001, ANN201 - pi0's signature
-        """pi0's suffix; adds the fused force tokens to the state token and sets the MoE router context."""
+        """pi0's suffix; adds the fused force tokens to the state token (the router context is set by
+        :meth:`_route_on_fused_prefix` once the VLM has run)."""
         embs, pad_masks, att_masks, adarms_cond = super().embed_suffix(state, noisy_actions, timestep)
         if not self.force_enabled:
             return embs, pad_masks, att_masks, adarms_cond
-        if self._force_feature is None or self._vl_pooled is None:
+        if self._force_feature is None:
             raise RuntimeError(
                 "ccvla force modules need CCVLAPytorch.force_context (call through CCVLAPolicy)"
             )
+        self._ensure_router_context()  # inference: the prefix pass has just filled the KV cache
         delta = self._suffix_delta
         if delta is None:  # once per call: constant over the denoising steps of a chunk
             force = self._force_feature
             delta = self.force_fusion_proj(force).to(embs.dtype)  # (B, W_expert); exactly 0 at init
-            ctx = torch.cat([self.router_vl_norm(self._vl_pooled), self.router_force_norm(force)], dim=-1)
-            self.action_out_proj.set_router_context(ctx)
             if not self.training:
                 self._suffix_delta = delta
         if torch.is_grad_enabled():
@@ -398,8 +436,16 @@ class CCVLAPolicy(PI0Policy):
             logger.warning(
                 "ccvla stage 2 without --policy.init_from: the backbone starts from random weights"
             )
+        if config.stage == 2 and config.stage2_trainable == "new" and self.model.force_enabled:
+            self.freeze_all_but_new_modules()
         self.model.to(config.device)
         self.reset()
+
+    def freeze_all_but_new_modules(self) -> None:
+        """Stage II as in the paper: only the force branch (:data:`NEW_MODULE_PREFIXES`) trains; the stage-I
+        network (VLM, action expert, pi0's heads incl. the base of ``action_out_proj``) is frozen."""
+        for name, param in self.named_parameters():
+            param.requires_grad_(name.startswith(NEW_MODULE_PREFIXES))
 
     # ---- weights --------------------------------------------------------------------------------
     @staticmethod

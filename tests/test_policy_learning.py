@@ -17,8 +17,10 @@ STEPS, BATCH = 120, 16
 GRIPPER, FZ = 6, 9  # action dims decided by the history
 
 
-def _train_and_eval(variant: str, stage: int, train: dict, test: dict, stats: dict) -> tuple[float, float]:
-    policy, pre, _ = tiny_policy(H, S, T, stats=stats, seed=0, variant=variant, stage=stage)
+def _train_and_eval(
+    variant: str, stage: int, train: dict, test: dict, stats: dict, **kw: object
+) -> tuple[float, float]:
+    policy, pre, _ = tiny_policy(H, S, T, stats=stats, seed=0, variant=variant, stage=stage, **kw)
     gen = torch.Generator().manual_seed(0)
     batches = [
         pre(raw_batch(train, torch.randperm(len(train["label"]), generator=gen)[:BATCH].numpy()))
@@ -47,7 +49,8 @@ def test_ccvla_fits_history_task_and_no_force_ablation_does_not():
     stats = stats_from_arrays(
         **{"observation.state": train["state"], "action": train["action"].reshape(-1, 13)}
     )
-    cc_loss, cc_err = _train_and_eval("ccvla", 2, train, test, stats)
+    # from scratch, so stage II trains the whole network here (its default trains only the force branch)
+    cc_loss, cc_err = _train_and_eval("ccvla", 2, train, test, stats, stage2_trainable="all")
     pi_loss, pi_err = _train_and_eval("pi0", 1, train, test, stats)
     print(
         f"\nhistory task ({STEPS} steps, batch {BATCH}): ccvla train loss_fm {cc_loss:.4f}, eval MSE "

@@ -349,3 +349,78 @@ def test_loading_weights_keeps_the_users_logging_settings(tmp_path, caplog):
         logging.disable(saved[0])
         root.setLevel(saved[1])
         ours.setLevel(saved[2])
+
+
+def _routing_contexts(policy, fn):
+    """Router contexts seen by action_out_proj during ``fn()``, one per call of the layer."""
+    seen = []
+    hook = policy.model.action_out_proj.register_forward_pre_hook(
+        lambda mod, args: seen.append(mod.router_context)
+    )
+    try:
+        fn()
+    finally:
+        hook.remove()
+    return seen
+
+
+def test_router_sees_the_vlm_fused_output_not_the_input_embeddings(data):
+    from lerobot.policies.pi0.modeling_pi0 import PI0Pytorch, make_att_2d_masks, prepare_attention_masks_4d
+
+    policy, pre, _ = tiny_policy(H, chunk=T, stage=2)
+    m = policy.model
+    batch = pre(raw_batch(data, range(2)))
+    noise = torch.randn(2, T, policy.config.max_action_dim)
+    seen = _routing_contexts(policy, lambda: policy.predict_action_chunk(batch, noise=noise))
+    assert len(seen) == policy.config.num_inference_steps and all(c is seen[0] for c in seen)
+    ctx = seen[0]
+
+    # the same prefix pass, done here by hand (outside force_context, so the hook stays out of it)
+    images, img_masks = policy._preprocess_images(batch)
+    tokens, masks = batch["observation.language.tokens"], batch["observation.language.attention_mask"]
+    with torch.no_grad():
+        embs, pad, att = PI0Pytorch.embed_prefix(m, images, img_masks, tokens, masks)
+        (prefix_out, _), _ = m.paligemma_with_expert.forward(
+            attention_mask=prepare_attention_masks_4d(make_att_2d_masks(pad, att)),
+            position_ids=torch.cumsum(pad, dim=1) - 1,
+            past_key_values=None,
+            inputs_embeds=[embs, None],
+            use_cache=False,
+        )
+        w = prefix_out.shape[-1]
+        mask = pad.float()[..., None]
+        fused = m.router_vl_norm((prefix_out.float() * mask).sum(1) / mask.sum(1))
+        raw = m.router_vl_norm((embs.float() * mask).sum(1) / mask.sum(1))
+    torch.testing.assert_close(ctx[:, :w], fused, rtol=1e-4, atol=1e-5)
+    assert (ctx[:, :w] - raw).abs().max() > 0.1, "the router must not see the un-fused input embeddings"
+
+    # training routes on the same feature (prefix tokens never attend to the suffix in pi0's mask)
+    policy.train()
+    train_ctx = _routing_contexts(policy, lambda: policy.forward(batch))
+    assert len(train_ctx) == 1
+    torch.testing.assert_close(train_ctx[0][:, :w].detach(), fused, rtol=1e-4, atol=1e-4)
+    assert m.action_out_proj.router_context is None  # cleared after the call
+
+
+def test_stage2_trains_only_the_new_force_branch_unless_asked(data):
+    policy, pre, _ = tiny_policy(H, chunk=T, stage=2)
+    trainable = {n for n, p in policy.named_parameters() if p.requires_grad}
+    assert trainable and all(n.startswith(NEW_MODULE_PREFIXES) for n in trainable)
+    assert {p for p in policy.get_optim_params()} == {
+        p for n, p in policy.named_parameters() if n in trainable
+    }
+    before = {n: p.detach().clone() for n, p in policy.named_parameters()}
+    opt = torch.optim.AdamW(policy.get_optim_params(), lr=1e-2)
+    loss, _ = _forward(policy, pre(raw_batch(data, range(4))))
+    loss.backward()
+    opt.step()
+    changed = {n for n, p in policy.named_parameters() if not torch.equal(p, before[n])}
+    assert changed and changed <= trainable
+    assert any(n.startswith("model.action_out_proj.moe.experts.") for n in changed)
+
+    everything, _, _ = tiny_policy(H, chunk=T, stage=2, stage2_trainable="all")
+    assert all(p.requires_grad for p in everything.parameters())
+    stage1, _, _ = tiny_policy(H, chunk=T, stage=1)
+    assert all(p.requires_grad for p in stage1.parameters())
+    with pytest.raises(ValueError, match="stage2_trainable must be one of"):
+        CCVLAConfig(model_size="tiny", stage=2, stage2_trainable="backbone")
