@@ -37,7 +37,7 @@ VARIANTS: dict[str, tuple[bool, bool, bool, bool]] = {
 }
 
 
-STAGE2_TRAINABLE = ("new", "all")  # what stage II trains: the new force branch only, or everything
+STAGE2_TRAINABLE = ("expert", "new", "all")  # what stage II trains (see CCVLAConfig.stage2_trainable)
 
 
 @PreTrainedConfig.register_subclass("ccvla")
@@ -55,9 +55,9 @@ class CCVLAConfig(PI0Config):
     init_from: str | None = None
     # Freeze the whole PaliGemma VLM (vision + language); trains the action expert and the new modules.
     freeze_vlm: bool = False
-    # What stage II trains: "new" = only the force encoders, fusion projection and MoE branch, the stage-I
-    # network frozen (the paper), or "all" = every parameter.
-    stage2_trainable: str = "new"
+    # What stage II trains: "expert" = VLM + vision frozen, action expert + heads + force branch train (the
+    # paper), "new" = only the force encoders, fusion and MoE branch, "all" = every parameter.
+    stage2_trainable: str = "expert"
 
     # Samples in the wrench history (must match the dataset's wrench_history.* names).
     history_len: int = schema.DEFAULT_HISTORY_LEN

@@ -76,6 +76,7 @@ NEW_MODULE_PREFIXES = (
     "model.router_force_norm.",
     "model.action_out_proj.moe.",
 )
+VLM_PREFIX = "model.paligemma_with_expert.paligemma."  # the VLM incl. vision tower and projector
 _HUB_KWARGS = (
     "force_download",
     "resume_download",
@@ -436,16 +437,22 @@ class CCVLAPolicy(PI0Policy):
             logger.warning(
                 "ccvla stage 2 without --policy.init_from: the backbone starts from random weights"
             )
-        if config.stage == 2 and config.stage2_trainable == "new" and self.model.force_enabled:
-            self.freeze_all_but_new_modules()
+        if config.stage == 2 and self.model.force_enabled:
+            self.freeze_for_stage2(config.stage2_trainable)
         self.model.to(config.device)
         self.reset()
 
-    def freeze_all_but_new_modules(self) -> None:
-        """Stage II as in the paper: only the force branch (:data:`NEW_MODULE_PREFIXES`) trains; the stage-I
-        network (VLM, action expert, pi0's heads incl. the base of ``action_out_proj``) is frozen."""
+    def freeze_for_stage2(self, trainable: str) -> None:
+        """Stage-II freezing: ``"expert"`` (the paper) freezes the PaliGemma VLM and its vision tower and
+        trains the action expert, pi0's heads and the force branch; ``"new"`` trains only the force branch
+        (:data:`NEW_MODULE_PREFIXES`); ``"all"`` leaves every parameter as it is."""
+        if trainable == "all":
+            return
         for name, param in self.named_parameters():
-            param.requires_grad_(name.startswith(NEW_MODULE_PREFIXES))
+            if trainable == "new":
+                param.requires_grad_(name.startswith(NEW_MODULE_PREFIXES))
+            elif name.startswith(VLM_PREFIX):
+                param.requires_grad_(False)
 
     # ---- weights --------------------------------------------------------------------------------
     @staticmethod

@@ -14,6 +14,7 @@ from policy_data import history_task, raw_batch, tiny_policy
 from lerobot_ccvla.configuration_ccvla import CCVLAConfig
 from lerobot_ccvla.modeling_ccvla import (
     NEW_MODULE_PREFIXES,
+    VLM_PREFIX,
     CCVLAPolicy,
     CCVLAPytorch,
     FusionMoEResidualLinear,
@@ -402,8 +403,20 @@ def test_router_sees_the_vlm_fused_output_not_the_input_embeddings(data):
     assert m.action_out_proj.router_context is None  # cleared after the call
 
 
-def test_stage2_trains_only_the_new_force_branch_unless_asked(data):
-    policy, pre, _ = tiny_policy(H, chunk=T, stage=2)
+def test_stage2_freezes_the_vlm_by_default_and_the_stage1_network_on_request(data):
+    default, _, _ = tiny_policy(H, chunk=T, stage=2)
+    trainable = {n for n, p in default.named_parameters() if p.requires_grad}
+    assert not any(n.startswith(VLM_PREFIX) for n in trainable)
+    assert any(n.startswith("model.paligemma_with_expert.gemma_expert.") for n in trainable)
+    assert {n for n in trainable if n.startswith(NEW_MODULE_PREFIXES)} == {
+        n for n, _ in default.named_parameters() if n.startswith(NEW_MODULE_PREFIXES)
+    }
+    assert any(
+        n.startswith("model.paligemma_with_expert.paligemma.model.vision_tower.")
+        for n, _ in default.named_parameters()
+    )
+
+    policy, pre, _ = tiny_policy(H, chunk=T, stage=2, stage2_trainable="new")
     trainable = {n for n, p in policy.named_parameters() if p.requires_grad}
     assert trainable and all(n.startswith(NEW_MODULE_PREFIXES) for n in trainable)
     assert {p for p in policy.get_optim_params()} == {
