@@ -51,18 +51,23 @@ def _cell_dir(root: Path, method: str, cond: str, rows: list[dict], pc: float | 
     d = root / "eval" / method / cond
     d.mkdir(parents=True)
     (d / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    seeds = {r["seed"] for r in rows if r.get("seed") is not None}
     if pc is not None:
         (d / "eval_info.json").write_text(
-            json.dumps({"overall": {"n_episodes": len(rows), "pc_success": pc}})
+            json.dumps({"overall": {"n_episodes": len(seeds), "pc_success": pc}})
         )
     return d
 
 
 def test_result_table_counts_success_stops_and_force_error(tmp_path):
-    rows = [{"success": 1.0, "protective_stop": 0.0, "force_tracking_error": 0.04}] * 3
-    rows += [{"success": 0.0, "protective_stop": 1.0, "force_tracking_error": 0.10}]
+    rows = [
+        {"seed": s, "success": 1.0, "protective_stop": 0.0, "force_tracking_error": 0.04} for s in (1, 2, 3)
+    ]
+    rows += [{"seed": 4, "success": 0.0, "protective_stop": 1.0, "force_tracking_error": 0.10}]
+    rows += [{"seed": None, "success": 0.0, "protective_stop": 1.0}]  # a vector env's autoreset episode
+    rows += [{"seed": 2, "success": 0.0, "protective_stop": 1.0}]  # a repeated seed
     _cell_dir(tmp_path, "ccvla", "wb_base", rows, pc=75.0)
-    _cell_dir(tmp_path, "pi0", "pb_base", [{"success": 0.0, "protective_stop": 0.0}] * 2, pc=0.0)
+    _cell_dir(tmp_path, "pi0", "pb_base", [{"seed": s, "success": 0.0} for s in (7, 8)], pc=0.0)
     cells = results.discover(tmp_path)
     wb = next(c for c in cells if c.condition == "wb_base")
     assert (wb.episodes, wb.successes, wb.stops) == (4, 3, 1)
@@ -73,7 +78,9 @@ def test_result_table_counts_success_stops_and_force_error(tmp_path):
 
 
 def test_result_table_refuses_metrics_that_disagree_with_lerobot_eval(tmp_path):
-    _cell_dir(tmp_path, "pi0", "pb_base", [{"success": 1.0}, {"success": 0.0}], pc=100.0)
+    _cell_dir(
+        tmp_path, "pi0", "pb_base", [{"seed": 1, "success": 1.0}, {"seed": 2, "success": 0.0}], pc=100.0
+    )
     with pytest.raises(ValueError, match="pc_success is 100"):
         results.discover(tmp_path)
 

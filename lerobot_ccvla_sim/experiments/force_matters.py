@@ -160,7 +160,10 @@ def eval_step(
             f"--output_dir={out}",
         ],
         out_dir=out,
-        estimate_s=episodes * EVAL_S_PER_EPISODE[fam_id] + 20,
+        estimate_s=episodes * EVAL_S_PER_EPISODE[fam_id] + 40,
+        # one torch thread: the policy shares the two cores with the env workers, and two threads each
+        # made one tiny chunk cost 1 s instead of 30 ms (OpenMP spinning against the workers)
+        env={"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"},
     )
 
 

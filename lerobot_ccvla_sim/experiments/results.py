@@ -59,8 +59,25 @@ class CellResult:
         return self.stops / self.episodes if self.episodes else float("nan")
 
 
+def evaluated_rows(rows: list[dict]) -> list[dict]:
+    """The rows of the episodes lerobot-eval counted: one per reset seed, first come.
+
+    A vector env keeps stepping finished sub-envs until the whole batch is done; those autoreset
+    episodes (``seed`` None) are not lerobot's episodes and are dropped, as are repeats of a seed.
+    """
+    out, seen = [], set()
+    for r in rows:
+        seed = r.get("seed")
+        if seed is None or seed in seen:
+            continue
+        seen.add(seed)
+        out.append(r)
+    return out
+
+
 def cell_from_rows(method: str, condition: str, rows: list[dict]) -> CellResult:
-    """Aggregate the metrics rows of one cell (one row per episode)."""
+    """Aggregate the metrics rows of one cell (see :func:`evaluated_rows`)."""
+    rows = evaluated_rows(rows)
     errors = [float(r["force_tracking_error"]) for r in rows if r.get("force_tracking_error") is not None]
     return CellResult(
         method=method,
