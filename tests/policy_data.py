@@ -158,9 +158,9 @@ def tiny_policy(
     """
     from lerobot.configs import FeatureType, PolicyFeature
 
-    from lerobot_ccvla.configuration_ccvla import CCVLAConfig
-    from lerobot_ccvla.modeling_ccvla import CCVLAPolicy
-    from lerobot_ccvla.processor_ccvla import make_ccvla_pre_post_processors
+    from lerobot_ccvla.policies.ccvla.configuration_ccvla import CCVLAConfig
+    from lerobot_ccvla.policies.ccvla.modeling_ccvla import CCVLAPolicy
+    from lerobot_ccvla.policies.ccvla.processor_ccvla import make_ccvla_pre_post_processors
 
     kw = {
         "model_size": "tiny",

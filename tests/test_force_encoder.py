@@ -8,7 +8,7 @@ import pytest
 import torch
 from torch import Tensor, nn
 
-from lerobot_ccvla.force_encoder import ForceHistoryEncoder, RealTimeForceMapper
+from lerobot_ccvla.policies.ccvla.force_encoder import ForceHistoryEncoder, RealTimeForceMapper
 
 torch.set_num_threads(1)
 

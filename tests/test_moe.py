@@ -6,7 +6,7 @@ import pytest
 import torch
 from torch import Tensor, nn
 
-from lerobot_ccvla.moe import MoEResidualLinear, SparseMoE
+from lerobot_ccvla.policies.ccvla.moe import MoEResidualLinear, SparseMoE
 
 torch.set_num_threads(1)
 

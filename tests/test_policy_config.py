@@ -13,8 +13,8 @@ from lerobot.processor import PolicyProcessorPipeline
 from policy_data import dataset_features, stats_from_arrays
 
 from lerobot_ccvla import schema
-from lerobot_ccvla.configuration_ccvla import OBS_WRENCH_HISTORY, VARIANTS, CCVLAConfig
-from lerobot_ccvla.processor_ccvla import (
+from lerobot_ccvla.policies.ccvla.configuration_ccvla import OBS_WRENCH_HISTORY, VARIANTS, CCVLAConfig
+from lerobot_ccvla.policies.ccvla.processor_ccvla import (
     CCVLASplitStateProcessorStep,
     CCVLATokenizerProcessorStep,
     make_ccvla_pre_post_processors,

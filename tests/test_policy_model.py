@@ -11,16 +11,16 @@ import pytest
 import torch
 from policy_data import history_task, raw_batch, tiny_policy
 
-from lerobot_ccvla.configuration_ccvla import CCVLAConfig
-from lerobot_ccvla.modeling_ccvla import (
+from lerobot_ccvla.policies.ccvla.configuration_ccvla import CCVLAConfig
+from lerobot_ccvla.policies.ccvla.modeling_ccvla import (
     NEW_MODULE_PREFIXES,
     VLM_PREFIX,
     CCVLAPolicy,
     CCVLAPytorch,
     FusionMoEResidualLinear,
 )
-from lerobot_ccvla.moe import MoEResidualLinear
-from lerobot_ccvla.presets import count_parameters
+from lerobot_ccvla.policies.ccvla.moe import MoEResidualLinear
+from lerobot_ccvla.policies.ccvla.presets import count_parameters
 
 torch.set_num_threads(2)
 H, T = 10, 4
@@ -307,7 +307,7 @@ def test_stage2_gradient_checkpointing_matches_plain_backward(data):
 def test_loading_weights_keeps_the_users_logging_settings(tmp_path, caplog):
     stage1, _, _ = tiny_policy(H, chunk=T, stage=1)
     stage1.save_pretrained(tmp_path / "s1")
-    root, ours = logging.getLogger(), logging.getLogger("lerobot_ccvla.modeling_ccvla")
+    root, ours = logging.getLogger(), logging.getLogger("lerobot_ccvla.policies.ccvla.modeling_ccvla")
     saved = (logging.root.manager.disable, root.level, ours.level)
 
     def settings() -> tuple:

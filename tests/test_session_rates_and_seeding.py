@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from lerobot_ccvla import schema
-from lerobot_ccvla.configuration_ccvla import CCVLAConfig
+from lerobot_ccvla.policies.ccvla.configuration_ccvla import CCVLAConfig
 from lerobot_ccvla_sim.session import SessionConfig, SimSession
 from lerobot_ccvla_sim.tasks import make_task
 
@@ -135,7 +135,7 @@ def test_policy_reads_the_contract_from_the_training_dataset(tmp_path):
 
     from policy_data import tiny_policy
 
-    from lerobot_ccvla.modeling_ccvla import CCVLAPolicy
+    from lerobot_ccvla.policies.ccvla.modeling_ccvla import CCVLAPolicy
 
     schema.write_rate_contract(tmp_path, schema.rate_contract(10, 10, 0.1))
     cfg = tiny_policy()[0].config

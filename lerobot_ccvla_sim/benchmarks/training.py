@@ -10,9 +10,9 @@ Each configuration runs ``lerobot-train`` as its own process (tiny CC-VLA, stage
 backward, optimiser) and ``data_s`` (the wait for the next batch), each averaged by lerobot over a
 ``--log-freq`` window. The first window (worker start-up, allocator warm-up) is dropped; the table gives the
 median over the other windows of ``updt_s + data_s``, i.e. wall time per step, and its ratio to the synthetic
-step of the same thread count: :mod:`lerobot_ccvla.benchmark_policy`'s train step (the same tiny policy,
-pre-processed random tensors, no data loading) timed in this process right before. Without ``--root`` a
-10-episode PB dataset is generated into a temporary folder first.
+step of the same thread count: :mod:`lerobot_ccvla.policies.ccvla.benchmark`'s train step (the same tiny
+policy, pre-processed random tensors, no data loading) timed in this process right before. Without ``--root``
+a 10-episode PB dataset is generated into a temporary folder first.
 """
 
 from __future__ import annotations
@@ -96,7 +96,7 @@ def synthetic_step_s(threads: int, chunk: int, repeats: int) -> float:
     """Median seconds of the tiny stage-I train step on pre-processed random batches (B = 8)."""
     import torch
 
-    from lerobot_ccvla.benchmark_policy import _interleaved_medians_ms, _tiny_policy, _train_step_fn
+    from lerobot_ccvla.policies.ccvla.benchmark import _interleaved_medians_ms, _tiny_policy, _train_step_fn
 
     previous = torch.get_num_threads()
     torch.set_num_threads(threads)

@@ -32,10 +32,9 @@ invariant to permutations of the segments).
 Where the tokens enter the network
 ----------------------------------
 The policy projects both features to the action-expert width through a zero-initialised layer and
-*adds* them to π0's state token in the action expert's input sequence (an extra token would change
-the attention normalisation even when zero, so stage II could not start exactly at stage I); the
-force features also form the router input of the sparse MoE fusion branch (:mod:`lerobot_ccvla.moe`).
-See ``modeling_ccvla.py``.
+*adds* them to π0's state token in the action expert's input sequence (an extra token would change the
+attention normalisation even when zero, so stage II could not start exactly at stage I); the force features
+also form the router input of the sparse MoE fusion branch (:mod:`.moe`). See ``modeling_ccvla.py``.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Benchmark CC-VLA against the same-size pi0 ablation: ``python -m lerobot_ccvla.benchmark_policy``.
+"""Benchmark CC-VLA against the same-size pi0 ablation: ``python -m lerobot_ccvla.policies.ccvla.benchmark``.
 
 Prints:
 1. parameter counts at the paper size (and the small size), built on the meta device (no memory);
@@ -23,9 +23,9 @@ import torch  # noqa: E402
 from lerobot.configs import FeatureType, PolicyFeature  # noqa: E402
 
 from lerobot_ccvla import schema  # noqa: E402
-from lerobot_ccvla.configuration_ccvla import OBS_WRENCH_HISTORY, CCVLAConfig  # noqa: E402
-from lerobot_ccvla.modeling_ccvla import NEW_MODULE_PREFIXES, CCVLAPolicy, CCVLAPytorch  # noqa: E402
-from lerobot_ccvla.presets import count_parameters  # noqa: E402
+from lerobot_ccvla.policies.ccvla.configuration_ccvla import OBS_WRENCH_HISTORY, CCVLAConfig  # noqa: E402
+from lerobot_ccvla.policies.ccvla.modeling_ccvla import NEW_MODULE_PREFIXES, CCVLAPolicy, CCVLAPytorch  # noqa: E402
+from lerobot_ccvla.policies.ccvla.presets import count_parameters  # noqa: E402
 
 CAMERA = 96
 

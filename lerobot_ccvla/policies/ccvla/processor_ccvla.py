@@ -41,7 +41,7 @@ from lerobot.utils.constants import OBS_STATE
 from transformers import ByT5Tokenizer
 
 from lerobot_ccvla import schema
-from lerobot_ccvla.configuration_ccvla import OBS_WRENCH_HISTORY, CCVLAConfig
+from lerobot_ccvla.policies.ccvla.configuration_ccvla import OBS_WRENCH_HISTORY, CCVLAConfig
 
 BUILTIN_TOKENIZERS = ("builtin:byt5",)
 

@@ -16,6 +16,9 @@ refinement (this is what protects the pretrained behaviour from modality competi
   ``linear(x) + moe(x, ctx)``, with the router context set beforehand by
   :meth:`MoEResidualLinear.set_router_context`. ``weight``/``bias`` keep ``nn.Linear``'s names so
   pretrained pi0 weights load; the new parameters live under ``moe.*``. See ``modeling_ccvla.py``.
+* :class:`FusionMoEResidualLinear`: the same layer with a batched inference path (CC-VLA's
+  ``action_out_proj``): in eval mode the few small experts run as batched matmuls weighted by the
+  top-k gates, routed once per chunk.
 """
 
 from __future__ import annotations
@@ -245,3 +248,73 @@ class MoEResidualLinear(nn.Linear):
             f"{super().extra_repr()}, router_dim={self.moe.router_dim}, "
             f"num_experts={self.moe.num_experts}, top_k={self.moe.top_k}, enabled={self.enabled}"
         )
+
+
+class FusionMoEResidualLinear(MoEResidualLinear):
+    """:class:`MoEResidualLinear` with a batched inference path.
+
+    Training (and anything unusual) uses the sparse parent path with its routing statistics. In eval
+    mode, the few small experts run as one batched matmul weighted by the same top-k gates (zero for
+    unselected experts): the same function up to float rounding, without the per-expert
+    gather/scatter that dominates the cost of a small model's 10 denoising steps. Keys are unchanged.
+    """
+
+    def _batched_ok(self) -> bool:
+        if getattr(self, "_batched_ok_cached", None) is None:
+            self._batched_ok_cached = all(
+                isinstance(e, nn.Sequential)
+                and len(e) == 3
+                and isinstance(e[0], nn.Linear)
+                and isinstance(e[2], nn.Linear)
+                for e in self.moe.experts
+            )
+        return self._batched_ok_cached
+
+    def forward(self, x: Tensor) -> Tensor:
+        ctx = self.router_context
+        if self.training or not self.enabled or ctx is None or x.ndim != 3 or not self._batched_ok():
+            return super().forward(x)
+        b, t, _ = x.shape
+        cache = getattr(self, "_eval_cache", None)
+        if cache is None or cache[0] is not ctx or cache[1] != (b, t):
+            cache = self._build_eval_cache(ctx, b, t)
+            self._eval_cache = cache
+        self.aux = {}
+        if cache[2] == "per_sample":
+            # one routing per sample (the chunk's context): only the k selected experts, gate-scaled, as two
+            # batched matmuls per denoising step; the base linear stays separate so that a zero residual
+            # (stage II at initialisation) leaves the stage-I output bit-exact
+            _, _, _, w1, b1, w2, bias = cache
+            h = self.moe.experts[0][1](torch.baddbmm(b1, x, w1))  # (B, T, k·hidden)
+            return F.linear(x, self.weight, self.bias) + torch.baddbmm(bias, h, w2)
+        _, _, _, dense, w1, b1, w2, bias_mix = cache
+        n, e = b * t, self.moe.num_experts
+        h = self.moe.experts[0][1](F.linear(x.reshape(n, -1), w1, b1)).reshape(n, e, -1)
+        # Σ_e g_e (W2_e h_e + b2_e) = W2_cat · (g ⊙ h) + Σ_e g_e b2_e
+        residual = F.linear((h * dense.unsqueeze(-1).to(h.dtype)).reshape(n, -1), w2) + bias_mix
+        return F.linear(x, self.weight, self.bias) + residual.reshape(b, t, -1).to(x.dtype)
+
+    def _build_eval_cache(self, ctx: Tensor, b: int, t: int) -> tuple:
+        """Routing and expert weights, constant while the context is (one chunk's denoising steps)."""
+        experts = self.moe.experts
+        dtype = self.weight.dtype
+        if ctx.ndim == 2:
+            _, gates, idx = self.moe.route(ctx.to(self.moe.router.weight.dtype))  # (B, k)
+            w1_all = torch.stack([ex[0].weight for ex in experts])  # (E, hidden, in)
+            b1_all = torch.stack([ex[0].bias for ex in experts])  # (E, hidden)
+            w2_all = torch.stack([ex[2].weight for ex in experts])  # (E, out, hidden)
+            b2_all = torch.stack([ex[2].bias for ex in experts])  # (E, out)
+            g = gates.to(dtype)
+            w1 = w1_all[idx].flatten(1, 2).transpose(1, 2)  # (B, in, k·hidden)
+            b1 = b1_all[idx].flatten(1, 2)[:, None]  # (B, 1, k·hidden)
+            w2 = (w2_all[idx] * g[..., None, None]).permute(0, 1, 3, 2).flatten(1, 2)  # (B, k·hidden, out)
+            bias = (g[..., None] * b2_all[idx]).sum(1)  # (B, out)
+            return (ctx, (b, t), "per_sample", w1, b1, w2, bias[:, None])
+        n, e = b * t, self.moe.num_experts
+        _, gates, idx = self.moe.route(ctx.reshape(n, -1).to(self.moe.router.weight.dtype))
+        dense = torch.zeros(n, e, device=ctx.device, dtype=gates.dtype).scatter_(1, idx, gates)
+        w1 = torch.cat([ex[0].weight for ex in experts])  # (E·hidden, in): all first layers at once
+        b1 = torch.cat([ex[0].bias for ex in experts])
+        w2 = torch.cat([ex[2].weight for ex in experts], dim=1)  # (out, E·hidden)
+        b2 = torch.stack([ex[2].bias for ex in experts])  # (E, out)
+        return (ctx, (b, t), "per_token", dense, w1, b1, w2, dense.to(b2.dtype) @ b2)

@@ -21,7 +21,7 @@ from lerobot.policies.pi0.configuration_pi0 import PI0Config
 from lerobot.utils.constants import OBS_STATE
 
 from lerobot_ccvla import schema
-from lerobot_ccvla.presets import MODEL_SIZES, PRESETS
+from lerobot_ccvla.policies.ccvla.presets import MODEL_SIZES, PRESETS
 
 # The (h, 6) wrench history written by the ccvla_split_state processor step, normalised.
 OBS_WRENCH_HISTORY = "observation.wrench_history"
