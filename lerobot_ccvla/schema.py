@@ -148,23 +148,3 @@ def contract_mismatch(expected: dict, actual: dict) -> list[str]:
         if abs(float(a) - float(b)) > 1e-9:
             bad.append(key)
     return bad
-
-
-def split_state(state: np.ndarray, names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
-    """Split ``(..., D)`` state into ``(..., 13)`` proprio and ``(..., h, 6)`` history, by names."""
-    state = np.asarray(state)
-    if state.shape[-1] != len(names):
-        raise ValueError(f"state has {state.shape[-1]} entries but {len(names)} names were given")
-    proprio_idx, hist_idx = state_indices(names)
-    hist = state[..., hist_idx]
-    return state[..., proprio_idx], hist.reshape(*hist.shape[:-1], -1, 6)
-
-
-def check_wrench(wrench: np.ndarray, what: str = "wrench") -> np.ndarray:
-    """Return ``wrench`` as float (6,) or raise ``ValueError`` on a wrong shape or NaN/Inf."""
-    w = np.asarray(wrench, dtype=float)
-    if w.shape != (6,):
-        raise ValueError(f"{what} must have shape (6,) = (fx, fy, fz, tx, ty, tz); got {w.shape}")
-    if not np.all(np.isfinite(w)):
-        raise ValueError(f"{what} contains NaN/Inf: {w.tolist()}")
-    return w

@@ -179,6 +179,6 @@ class EpisodeRecorder:
             frames=ticks,
             done_frame=done_tick,
             operator_done=bool(teleop.operator_done),
-            success=bool(session.task.is_success() and not session.protective_stop),
+            success=session.succeeded,
             protective_stop=bool(session.protective_stop),
         )

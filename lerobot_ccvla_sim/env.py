@@ -104,7 +104,7 @@ class CCVLASimEnv(gym.Env):
             raise ValueError(f"action must have shape (13,) = {schema.ACTION_NAMES}; got {np.shape(action)}")
         self.session.apply_action(a)
         self._last_obs = self.session.observation()
-        success = bool(self.session.task.is_success()) and not self.session.protective_stop
+        success = self.session.succeeded
         stop = self.session.protective_stop
         terminated = success or stop
         info: dict[str, Any] = {"is_success": success, "protective_stop": stop, "task": self.task_description}

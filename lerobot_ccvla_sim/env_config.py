@@ -11,9 +11,9 @@ from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
 from lerobot_ccvla import schema
+from lerobot_ccvla.control.vgacc import CONTROLLER_MODES
 
 GYM_NAMESPACE = "lerobot_ccvla_sim"
-TASK_IDS = ("pb_base", "pb_ood", "pi_base", "pi_pro", "ow_base", "wb_base", "wb_ood")
 
 
 def check_policy_rates(policy_path: str | None, env_contract: dict) -> None:
@@ -74,10 +74,9 @@ class CCVLASimEnvConfig(EnvConfig):
         check_physics_variation(self.physics_variation)
         if self.image_size < 16:
             raise ValueError(f"image_size must be >= 16 pixels, got {self.image_size}")
-        if self.controller_mode not in ("variable", "fixed_low", "fixed_high", "position"):
+        if self.controller_mode not in CONTROLLER_MODES:
             raise ValueError(
-                "controller_mode must be variable, fixed_low, fixed_high or position; "
-                f"got {self.controller_mode!r}"
+                f"controller_mode must be one of {CONTROLLER_MODES}, got {self.controller_mode!r}"
             )
         self._check_policy_rates()
         n_state = len(schema.state_names(self.history_len))

@@ -16,10 +16,10 @@ as on a real sensor.
 
 from __future__ import annotations
 
-import math
-
 import mujoco
 import numpy as np
+
+from lerobot_ccvla.control.safety import WrenchFilter
 
 _NOISE_BLOCK = 4096
 
@@ -62,7 +62,7 @@ class FTSensor:
         self._p_tcp = data.site_xpos[model.site("tcp").id]
         self._com = data.subtree_com[body]
         dt = float(model.opt.timestep)
-        self._alpha = 1.0 - math.exp(-2.0 * math.pi * lpf_hz * dt) if lpf_hz > 0 else 1.0
+        self._lpf = WrenchFilter(dt, lpf_hz if lpf_hz > 0 else None)
         self._noise_scale = np.array([noise_std] * 3 + [torque_noise_std] * 3)
         self._noisy = bool(noise_std > 0 or torque_noise_std > 0)
         self._rng = np.random.default_rng(seed)
@@ -70,7 +70,6 @@ class FTSensor:
         self._noise_i = 0
         self.offset = [0.0] * 6
         self.raw = [0.0] * 6  # last tared, noisy, unfiltered reading
-        self.filtered = [0.0] * 6  # last tared, noisy, filtered reading
 
     def seed(self, seed: int) -> None:
         """Restart the noise generator from ``seed``."""
@@ -118,24 +117,20 @@ class FTSensor:
             w0, w1, w2, w3, w4, w5 = w0 + n0, w1 + n1, w2 + n2, w3 + n3, w4 + n4, w5 + n5
             self._noise_i += 1
         self.raw = [w0, w1, w2, w3, w4, w5]
-        al = self._alpha
-        y0, y1, y2, y3, y4, y5 = self.filtered
-        self.filtered = [
-            y0 + al * (w0 - y0),
-            y1 + al * (w1 - y1),
-            y2 + al * (w2 - y2),
-            y3 + al * (w3 - y3),
-            y4 + al * (w4 - y4),
-            y5 + al * (w5 - y5),
-        ]
+        self._lpf.step(self.raw)
+
+    @property
+    def filtered(self) -> list[float]:
+        """The last tared, noisy, filtered reading (6 floats)."""
+        return self._lpf.value
 
     def tare(self) -> None:
         """Zero the sensor on the current state; the filter restarts at zero."""
         self.offset = self.compensated()
         self.raw = [0.0] * 6
-        self.filtered = [0.0] * 6
+        self._lpf.reset()
 
     def reset_filter(self) -> None:
         """Restart the filter at the current (tared, noise-free) value instead of at zero."""
         self.raw = [a - b for a, b in zip(self.compensated(), self.offset, strict=True)]
-        self.filtered = list(self.raw)
+        self._lpf.reset(self.raw)

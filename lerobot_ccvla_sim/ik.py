@@ -21,16 +21,6 @@ def _index(adrs: list[int]) -> slice | np.ndarray:
     return np.array(adrs)
 
 
-def quat_error(target: np.ndarray, current: np.ndarray, out: np.ndarray) -> np.ndarray:
-    """Rotation vector (3,) in the base frame taking ``current`` to ``target`` (both wxyz): log(q_t q_c⁻¹)."""
-    qc = np.empty(4)
-    qe = np.empty(4)
-    mujoco.mju_negQuat(qc, current)
-    mujoco.mju_mulQuat(qe, target, qc)
-    mujoco.mju_quat2Vel(out, qe, 1.0)
-    return out
-
-
 def normalize_quat(quat: np.ndarray, what: str = "quat") -> np.ndarray:
     """Return a unit float (4,) wxyz copy of ``quat`` or raise ``ValueError``."""
     q = np.asarray(quat, dtype=float).reshape(-1)

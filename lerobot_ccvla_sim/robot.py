@@ -58,6 +58,7 @@ from lerobot.robots.config import RobotConfig
 from lerobot.robots.robot import Robot
 
 from lerobot_ccvla import schema
+from lerobot_ccvla.control.vgacc import CONTROLLER_MODES
 
 if TYPE_CHECKING:
     from lerobot_ccvla.control import VGACC, VGACCConfig
@@ -66,7 +67,6 @@ if TYPE_CHECKING:
 logger = logging.getLogger(__name__)
 
 EPISODE_SIGNALS = ("auto", "clock", "none")
-CONTROLLER_MODES = ("variable", "fixed_low", "fixed_high", "position")
 _ROBOTS: dict[str, CCVLAUR5eSim] = {}  # the in-process channel: connected robots by channel name
 
 

@@ -30,7 +30,7 @@ import numpy as np
 
 from lerobot_ccvla import schema
 from lerobot_ccvla.control import VGACC, VGACCConfig
-from lerobot_ccvla.control.rotations import action_rotvec_to_quat, quat_to_action_rotvec
+from lerobot_ccvla.control.rotations import quat_to_action_rotvec
 from lerobot_ccvla_sim.sim_core import SimConfig, UR5eSim
 from lerobot_ccvla_sim.tasks.base import Task
 
@@ -249,10 +249,15 @@ class SimSession:
         p["ref"].append(np.array(out.pos))
         p["target"].append(np.array(out.target_pos))
 
+    @property
+    def succeeded(self) -> bool:
+        """The episode's success: the task's rule holds and no protective stop tripped."""
+        return bool(self.task.is_success()) and not self.protective_stop
+
     def metrics(self) -> dict[str, float]:
         """Per-episode metrics: generic ones plus the task's own."""
         m = {
-            "success": float(self.task.is_success() and not self.protective_stop),
+            "success": float(self.succeeded),
             "protective_stop": float(self.protective_stop),
             "peak_force": float(self.peak_force),
             "max_filtered_force": float(self.max_filtered_force),
@@ -277,9 +282,3 @@ def action_from_pose(
     """Pack a base-frame pose (pos, wxyz quat), gripper width and desired wrench into a 13-D action."""
     w = np.zeros(6) if wrench is None else np.asarray(wrench, dtype=float)
     return np.concatenate([np.asarray(pos, dtype=float), quat_to_action_rotvec(quat), [gripper], w])
-
-
-def pose_from_action(action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Inverse of :func:`action_from_pose` for the pose part: (pos(3), quat(4))."""
-    a = np.asarray(action, dtype=float)
-    return a[:3].copy(), action_rotvec_to_quat(a[3:6])

@@ -25,11 +25,11 @@ import pytest  # noqa: E402
 from lerobot_ccvla_sim.env_config import CCVLASimEnvConfig  # noqa: E402
 from lerobot_ccvla_sim.experts import make_expert, run_episode  # noqa: E402
 from lerobot_ccvla_sim.experts.blind import (  # noqa: E402
-    average_decisions,
     blind_session_config,
     make_blind_expert,
     run_demo,
 )
+from lerobot_ccvla_sim.metrics_log import summarize  # noqa: E402
 from lerobot_ccvla_sim.robot import CCVLAUR5eSimConfig  # noqa: E402
 from lerobot_ccvla_sim.session import SessionConfig, SimSession  # noqa: E402
 from lerobot_ccvla_sim.tasks import insert_plug as pi  # noqa: E402
@@ -128,7 +128,7 @@ def test_blind_baseline_fails_where_the_force_expert_succeeds(sessions, task_id)
     seed = BLIND_CASES[task_id]
     none, hidden = sessions[(task_id, "none")], sessions[(task_id, "hidden")]
     demos = [run_demo(none, make_expert(task_id), np.random.default_rng(100 + k))[1] for k in range(2)]
-    averages = average_decisions(demos)
+    averages = summarize(demos)
     m = run_episode(hidden, make_expert(task_id), np.random.default_rng(seed))
     assert m["success"] == 1.0 and m["protective_stop"] == 0.0, (task_id, m)
     for variation, should_succeed in (("hidden", False), ("none", True)):

@@ -32,10 +32,10 @@ from .stiffness import (
     stiffness_rate_bound,
 )
 from .trajectory import TrajectoryLayer, TrajectorySample
-from .vgacc import MODES, VGACC, ControlOutput, VGACCConfig
+from .vgacc import CONTROLLER_MODES, VGACC, ControlOutput, VGACCConfig
 
 __all__ = [
-    "MODES",
+    "CONTROLLER_MODES",
     "Q_TOOL_DOWN",
     "STIFFNESS_LAWS",
     "VGACC",

@@ -58,9 +58,9 @@ from .safety import FeedForwardRamp, ProtectiveStop, ReferenceLimiter, WrenchFil
 from .stiffness import STIFFNESS_LAWS, FixedStiffness, make_stiffness_law
 from .trajectory import INTERPOLATIONS, TrajectoryLayer
 
-__all__ = ["FORCE_TRACKING", "MODES", "VGACC", "ControlOutput", "VGACCConfig"]
+__all__ = ["FORCE_TRACKING", "CONTROLLER_MODES", "VGACC", "ControlOutput", "VGACCConfig"]
 
-MODES = ("variable", "fixed_low", "fixed_high", "position")
+CONTROLLER_MODES = ("variable", "fixed_low", "fixed_high", "position")
 FORCE_TRACKING = ("auto", "on", "off")
 MIN_STABLE_MASS = 5.0  # kg: the smallest translational virtual mass that was stable in the sim (DESIGN.md §5)
 MIN_DAMPING_RATIO = 1.0  # ζ of D = 2ζ√(K·M): at least critically damped
@@ -141,7 +141,7 @@ class VGACCConfig:
             v = getattr(self, name)
             need(isinstance(v, int | float) and math.isfinite(v) and v > 0, f"{name}={v!r} must be > 0")
 
-        need(self.mode in MODES, f"mode={self.mode!r} must be one of {MODES}")
+        need(self.mode in CONTROLLER_MODES, f"mode={self.mode!r} must be one of {CONTROLLER_MODES}")
         need(
             self.force_tracking in FORCE_TRACKING,
             f"force_tracking={self.force_tracking!r} must be one of {FORCE_TRACKING}",

@@ -32,11 +32,11 @@ from tqdm import tqdm
 from lerobot_ccvla_sim.experiments.results import wilson
 from lerobot_ccvla_sim.experts import make_expert
 from lerobot_ccvla_sim.experts.blind import (
-    average_decisions,
     blind_session_config,
     make_blind_expert,
     run_demo,
 )
+from lerobot_ccvla_sim.metrics_log import summarize
 from lerobot_ccvla_sim.session import SessionConfig, SimSession
 from lerobot_ccvla_sim.tasks import PHYSICS_VARIATIONS, available_tasks, make_task
 
@@ -103,7 +103,7 @@ def main(argv: list[str] | None = None) -> None:
     for task_id in args.tasks.split(","):
         for variation in args.variations.split(","):
             expert_m, demos = _run(task_id, variation, seeds, None, log)
-            avg = average_decisions(demos)
+            avg = summarize(demos)
             blind_m, _ = _run(task_id, variation, seeds, avg, log)
             rows.append((task_id, variation, expert_m, blind_m, avg))
     if args.jsonl:

@@ -13,13 +13,13 @@ the force experts against a blind baseline are compared by :mod:`.blind_baseline
 from __future__ import annotations
 
 import argparse
-import math
 import time
 
 import numpy as np
 from tqdm import tqdm
 
 from lerobot_ccvla_sim.experts import make_expert, run_episode
+from lerobot_ccvla_sim.metrics_log import summarize
 from lerobot_ccvla_sim.session import SessionConfig, SimSession
 from lerobot_ccvla_sim.tasks import PHYSICS_VARIATIONS, available_tasks, make_task
 
@@ -50,11 +50,6 @@ def evaluate(task_id: str, episodes: int, physics_variation: str = "none") -> tu
     return rows, sim_s / wall
 
 
-def _mean(rows: list[dict], key: str) -> float:
-    vals = [r[key] for r in rows if key in r and not math.isnan(r[key])]
-    return float(np.mean(vals)) if vals else float("nan")
-
-
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--episodes", type=int, default=50)
@@ -64,13 +59,14 @@ def main(argv: list[str] | None = None) -> None:
     table = []
     for task_id in args.tasks.split(","):
         rows, rtf = evaluate(task_id, args.episodes, args.physics_variation)
-        stops = _mean(rows, "protective_stop")
+        means = summarize(rows)
+        stops = means["protective_stop"]
         if task_id.startswith("ow"):
             for phase in ("ow1_success", "ow2_success"):
                 ok = [r[phase] * (1.0 - r["protective_stop"]) for r in rows]
                 table.append((f"{task_id} (OW-{phase[2]})", float(np.mean(ok)), stops, rows, rtf))
         else:
-            table.append((task_id, _mean(rows, "success"), stops, rows, rtf))
+            table.append((task_id, means["success"], stops, rows, rtf))
     print(
         f"\nScripted experts, {args.episodes} seeded episodes per condition, VG-ACC variable mode, "
         f"physics variation {args.physics_variation!r}"
@@ -78,7 +74,8 @@ def main(argv: list[str] | None = None) -> None:
     print("| condition | success | protective stop | " + " | ".join(SHOWN) + " | RTF |")
     print("|---|---|---|" + "---|" * len(SHOWN) + "---|")
     for name, succ, stops, rows, rtf in table:
-        cells = " | ".join(f"{_mean(rows, k):.3g}" if any(k in r for r in rows) else "–" for k in SHOWN)
+        means = summarize(rows)
+        cells = " | ".join(f"{means[k]:.3g}" if k in means else "–" for k in SHOWN)
         print(f"| {name} | {100 * succ:.0f} % | {100 * stops:.0f} % | {cells} | {rtf:.1f} |")
 
 

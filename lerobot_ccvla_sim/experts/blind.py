@@ -12,7 +12,8 @@ Definition (the same for every family):
    force- (or depth-) triggered decisions produced, in the frame of the *visible* scene: when the click came
    and how deep the TCP was (PB); where the pins met the face, how long the search took and how deep the plug
    went (PI); how deep the TCP sat while wiping at 40 N (WB); how far the pull and the push opened the sash
-   and how deep the fingers sat against it (OW). :func:`average_decisions` averages them.
+   and how deep the fingers sat against it (OW). :func:`~lerobot_ccvla_sim.metrics_log.summarize` averages
+   them.
 2. *Replay*: the blind expert is the noise-free version of the same expert (its operator randomisation at
    the nominal, i.e. average, values) that takes every sensed decision from those averages instead: fixed
    times, fixed depths, fixed positions, never a force reading.
@@ -124,16 +125,6 @@ def _sash_normal_offset(session: SimSession, expert: OpenWindowExpert) -> float:
     rel = session.sim.tcp_pose()[0][:2] - p["hinge_xy"]
     u = rel[0] * math.cos(a) + rel[1] * math.sin(a)  # along the sash's outer normal
     return p["sash_half_thickness"] + expert.finger_half_y - u
-
-
-def average_decisions(rows: list[dict[str, float]]) -> dict[str, float]:
-    """Mean of every key over the demonstrations that made that decision (nan-robust)."""
-    keys = sorted({k for r in rows for k in r})
-    out = {}
-    for k in keys:
-        vals = [r[k] for r in rows if k in r and math.isfinite(r[k])]
-        out[k] = float(np.mean(vals)) if vals else float("nan")
-    return out
 
 
 def run_demo(
@@ -251,7 +242,8 @@ class BlindOpenWindowExpert(OpenWindowExpert):
 
 
 def make_blind_expert(task_id: str, averages: dict[str, float]) -> Expert:
-    """The blind baseline of a task condition, from :func:`average_decisions` of its demonstrations."""
+    """The blind baseline of a task condition, from the averaged decisions of its demonstrations
+    (:func:`~lerobot_ccvla_sim.metrics_log.summarize`)."""
     from lerobot_ccvla_sim.tasks import canonical_task_id
 
     family = canonical_task_id(task_id).split("_")[0]
@@ -276,7 +268,6 @@ __all__ = [
     "BlindPushButtonExpert",
     "BlindWipeExpert",
     "DecisionRecorder",
-    "average_decisions",
     "blind_session_config",
     "make_blind_expert",
     "run_demo",
