@@ -15,7 +15,8 @@ a rigid surface (K_e ≫ K_adm) the operator feels ≈ K_adm.
 How it is realised (and why not literally)
 -------------------------------------------
 A literal ``x_cmd = x_h + K_adm⁻¹ F_ext`` evaluated at 500 Hz is unstable even in free space (the F/T reading
-includes the tool's inertial force; see the sim notes §9). It is therefore realised as the *admittance*
+includes the tool's inertial force m·a, which an algebraic force-to-position shift feeds straight back: in
+the sim the sensor then oscillates at ≈ 1 kN with no contact). It is therefore realised as the *admittance*
 
     M ẍ + D ẋ + K_adm (x − x_h) = F_ext,        D = 2ζ√(K_adm M),  M ≥ 5 kg,
 

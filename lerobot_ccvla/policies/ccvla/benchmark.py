@@ -5,7 +5,7 @@ Prints:
 2. inference latency per chunk (median) of the tiny CC-VLA vs the tiny pi0 ablation, same run;
 3. the tiny preset's train-step time (forward + backward + AdamW) at batch 8 with two 96×96 cameras.
 
-Targets (issue): ≤ 3 % parameter overhead at the real size, ≤ 10 % latency overhead.
+Targets: ≤ 3 % parameter overhead at the paper size, ≤ 10 % latency overhead at the tiny size.
 """
 
 from __future__ import annotations

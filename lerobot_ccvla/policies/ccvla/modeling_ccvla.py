@@ -38,8 +38,6 @@ backward's recomputation of ``action_out_proj`` routes exactly as the forward di
 (:meth:`CCVLAPytorch._apply_checkpoint`).
 """
 
-from __future__ import annotations
-
 import logging
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -451,7 +449,7 @@ class CCVLAPolicy(PI0Policy):
         config: PreTrainedConfig | None = None,
         strict: bool = True,
         **kwargs: Any,
-    ) -> CCVLAPolicy:
+    ) -> "CCVLAPolicy":
         """Load a ccvla checkpoint (``config.json`` + ``model.safetensors``); ``init_from`` is not re-applied.
 
         With ``strict`` (default) every key must match; otherwise the mismatch is reported in
