@@ -127,7 +127,7 @@ def _episodes(root: Path, repo_id: str) -> list[np.ndarray]:
     return [state[ep == k] for k in range(ds.num_episodes)]
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--task", default="pb_base")
     ap.add_argument("--episodes", type=int, default=3)
@@ -136,7 +136,7 @@ def main() -> None:
     ap.add_argument("--episode-time-s", type=float, default=9.0, help="lerobot-record episode length (s)")
     ap.add_argument("--reset-time-s", type=float, default=0.0, help="lerobot-record reset phase (s)")
     ap.add_argument("--workers", type=int, default=2, help="generator worker processes")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
 
     load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory(prefix="ccvla_bench_gen_") as tmp:

@@ -90,13 +90,13 @@ def run(
     return sim_s, wall, frames
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--task", default="wb_base")
     ap.add_argument("--image-size", type=int, default=96)
     ap.add_argument("--episodes", type=int, default=2)
     ap.add_argument("--max-ticks", type=int, default=200, help="ticks per episode at most (10 fps: 20 s)")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     print(f"{args.task}: two {args.image_size}x{args.image_size} cameras, fps 10, {args.episodes} episodes")
     print(f"{'variant':<10} {'frames':>7} {'sim s':>8} {'wall s':>8} {'sim s / wall s':>15}")
     for name, with_ds in (("loop", False), ("+dataset", True)):

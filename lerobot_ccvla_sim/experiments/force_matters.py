@@ -133,7 +133,10 @@ def train_step(
     ]
     if init is not None:
         cmd.append(f"--policy.init_from={init}")
-    return Step(name=f"train/{fam_id}/{name}", cmd=cmd, out_dir=out, estimate_s=steps * TRAIN_S_PER_STEP + 30)
+    # one torch thread + one loader worker = the two cores; with two threads, any other load on the machine
+    # made OpenMP spin and steps 5x slower
+    env = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    return Step(f"train/{fam_id}/{name}", cmd, out, steps * TRAIN_S_PER_STEP + 30, env=env)
 
 
 def pretrained(train: Step) -> Path:

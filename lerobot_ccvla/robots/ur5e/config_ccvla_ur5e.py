@@ -15,9 +15,9 @@ from lerobot.cameras.configs import CameraConfig
 from lerobot.robots.config import RobotConfig
 
 from lerobot_ccvla import schema
+from lerobot_ccvla.control.vgacc import CONTROLLER_MODES
 
 SERVO_MODES = ("servoL", "servoJ")
-CONTROLLER_MODES = ("variable", "fixed_low", "fixed_high", "position")
 MAX_FORCE_LIMIT_N = 75.0  # the project's protective stop: a config may lower it, never raise it
 UR5E_MAX_PAYLOAD_KG = 5.0
 LOOKAHEAD_RANGE_S = (0.03, 0.2)  # ur_rtde servoL/servoJ lookahead_time range
@@ -32,14 +32,16 @@ class CCVLAUR5eConfig(RobotConfig):
     ip: str  # robot address (required), e.g. 192.168.1.10; the PC must reach its ports 29999/30001-30004
     rtde_port: int = 30004  # RTDE port probed before connecting (ur_rtde itself always uses 30004)
     connect_timeout_s: float = 1.0  # the probe's TCP connect timeout (s)
-    servo: str = "servoL"  # streaming command: servoL (pose) or servoJ (joints via the robot's own IK)
+    servo: str = "servoL"  # stream servoL (pose) or servoJ (joints by the robot's IK, a round trip a tick)
     lookahead_time: float = 0.1  # servoL/servoJ lookahead (s), UR range [0.03, 0.2]: higher = smoother, lags
     gain: float = 300.0  # servoL/servoJ proportional gain, UR range [100, 2000]: higher = stiffer tracking
     frequency: float = 500.0  # control-thread and RTDE rate (Hz): 500 on e-Series (125 on CB3)
     fps: int = schema.DEFAULT_FPS  # action rate (Hz) = --dataset.fps; a plain action is reached in 1/fps s
     history_len: int = schema.DEFAULT_HISTORY_LEN  # h: wrench-history entries in observation.state
     history_period_s: float = schema.DEFAULT_HISTORY_PERIOD_S  # one history block mean (s)
-    controller_mode: str = "variable"  # VG-ACC mode of plain actions: variable, fixed_low, fixed_high, position
+    controller_mode: str = (
+        "variable"  # VG-ACC mode of plain actions: variable, fixed_low, fixed_high, position
+    )
     force_limit_n: float = MAX_FORCE_LIMIT_N  # protective stop on the filtered |F| (N), at most 75; start low
     payload_kg: float | None = None  # mass past the flange (kg): required, sent with setPayload at connect
     payload_cog: list[float] | None = None  # payload centre of gravity [x, y, z] (m, flange frame): required
@@ -89,33 +91,44 @@ class CCVLAUR5eConfig(RobotConfig):
             bad.append(f"controller_mode={self.controller_mode!r} must be one of {CONTROLLER_MODES}")
         if not (finite(self.force_limit_n) and 0 < self.force_limit_n <= MAX_FORCE_LIMIT_N):
             bad.append(
-                f"force_limit_n={self.force_limit_n!r} must be in (0, {MAX_FORCE_LIMIT_N:g}] N (the project's "
-                "stop; lower it for a first run)"
+                f"force_limit_n={self.force_limit_n!r} must be in (0, {MAX_FORCE_LIMIT_N:g}] N (the project's"
+                " stop; lower it for a first run)"
             )
-        if self.payload_kg is not None and not (finite(self.payload_kg) and 0 <= self.payload_kg <= 5.0):
+        if self.payload_kg is not None and not (
+            finite(self.payload_kg) and 0 <= self.payload_kg <= UR5E_MAX_PAYLOAD_KG
+        ):
             bad.append(f"payload_kg={self.payload_kg!r} must be in [0, {UR5E_MAX_PAYLOAD_KG:g}] kg (UR5e)")
         if self.payload_cog is not None and not _vector_ok(self.payload_cog, 3, 0.5):
             bad.append(f"payload_cog={self.payload_cog!r} must be 3 finite values within ±0.5 m")
         if self.tcp_offset is not None and not (
             _vector_ok(self.tcp_offset, 6, 2 * math.pi) and _vector_ok(self.tcp_offset[:3], 3, 0.5)
         ):
-            bad.append(f"tcp_offset={self.tcp_offset!r} must be [x, y, z, rx, ry, rz] with |x|,|y|,|z| <= 0.5 m")
+            bad.append(
+                f"tcp_offset={self.tcp_offset!r} must be [x, y, z, rx, ry, rz] with |x|,|y|,|z| <= 0.5 m"
+            )
         if not (finite(self.base_yaw_deg) and -360 <= self.base_yaw_deg <= 360):
             bad.append(f"base_yaw_deg={self.base_yaw_deg!r} must be in [-360, 360] degrees")
         if self.workspace is not None and not (
-            _vector_ok(self.workspace, 6, 2.0) and all(self.workspace[i] < self.workspace[i + 3] for i in range(3))
+            _vector_ok(self.workspace, 6, 2.0)
+            and all(self.workspace[i] < self.workspace[i + 3] for i in range(3))
         ):
-            bad.append(f"workspace={self.workspace!r} must be [xmin, ymin, zmin, xmax, ymax, zmax] with min < max")
+            bad.append(
+                f"workspace={self.workspace!r} must be [xmin, ymin, zmin, xmax, ymax, zmax] with min < max"
+            )
         for name, lo_v in (("watchdog_s", 0.0), ("stale_s", 0.0), ("servo_stop_decel", 0.0)):
             v = getattr(self, name)
             if not (finite(v) and v > lo_v):
                 bad.append(f"{name}={v!r} must be > 0")
         if finite(self.watchdog_s) and finite(self.fps) and self.fps > 0 and self.watchdog_s < 1.0 / self.fps:
-            bad.append(f"watchdog_s={self.watchdog_s} is shorter than one action period 1/fps = {1 / self.fps:g} s")
+            bad.append(
+                f"watchdog_s={self.watchdog_s} is shorter than one action period 1/fps = {1 / self.fps:g} s"
+            )
         if not (finite(self.rtde_watchdog_hz) and self.rtde_watchdog_hz >= 0):
             bad.append(f"rtde_watchdog_hz={self.rtde_watchdog_hz!r} must be >= 0 (0 = off)")
         if not (finite(self.gripper_width_m) and 0 <= self.gripper_width_m <= schema.GRIPPER_MAX_WIDTH):
-            bad.append(f"gripper_width_m={self.gripper_width_m!r} must be in [0, {schema.GRIPPER_MAX_WIDTH}] m")
+            bad.append(
+                f"gripper_width_m={self.gripper_width_m!r} must be in [0, {schema.GRIPPER_MAX_WIDTH}] m"
+            )
         for name in ("ft_reader", "gripper"):
             v = getattr(self, name)
             if v is not None and (not isinstance(v, str) or v.count(":") != 1):

@@ -55,8 +55,8 @@ ROBOT_MODES = {
 }
 ROBOT_MODE_RUNNING = 7
 _WHAT_TO_DO = {
-    3: "find the cause (collision, force or joint limit), then unlock the protective stop on the teach pendant",
-    5: "a safeguard input (light curtain, door, safety scanner) is open: close it, then resume on the pendant",
+    3: "find the cause (collision, force or joint limit), then unlock the protective stop on the pendant",
+    5: "a safeguard input (light curtain, door, scanner) is open: close it, then resume on the pendant",
     6: "an emergency stop is pressed: release it and re-enable the robot on the pendant",
     7: "the robot's emergency stop is pressed: release it and re-enable the robot on the pendant",
     12: "a safeguard input (automatic mode) is open: close it, then resume on the pendant",
