@@ -24,6 +24,31 @@ def test_damping_is_critical_with_floor():
     np.testing.assert_allclose(D, expect)
 
 
+def _step_response(mass: float, k: float, zeta: float, f: float = -40.0, seconds: float = 1.5) -> np.ndarray:
+    """x(t) of the z axis after a constant F_ext − F_d = ``f`` from rest at the target (a sample per step)."""
+    adm = Admittance(DT, mass=(mass,) * 3, zeta=zeta)
+    adm.reset([0.0, 0.0, 0.0], Q0)
+    K = (k, k, k, 100.0, 100.0, 100.0)
+    F = (0.0, 0.0, f, 0.0, 0.0, 0.0)
+    return np.array([adm.step([0, 0, 0], Q0, K, F).pos[2] for _ in range(round(seconds / DT))])
+
+
+@pytest.mark.parametrize("mass,k", [(5.0, 2000.0), (20.0, 400.0), (5.0, 400.0)])
+def test_zeta_one_is_the_critically_damped_closed_form(mass, k):
+    """Integrated response vs the closed form x(t) = x∞ (1 − (1 + ω t) e^{−ω t}), ω = √(K/M), of
+    M ẍ + D ẋ + K x = F with D = 2√(K M): independent of how the code writes D."""
+    x = _step_response(mass, k, zeta=1.0)
+    w, x_inf = math.sqrt(k / mass), -40.0 / k
+    t = DT * np.arange(1, len(x) + 1)
+    closed = x_inf * (1.0 - (1.0 + w * t) * np.exp(-w * t))
+    assert np.max(np.abs(x - closed)) < 0.03 * abs(x_inf)  # semi-implicit Euler at ω·dt ≤ 0.04
+    assert np.all(x / x_inf <= 1.0 + 1e-9), "critical damping never overshoots"
+    # the neighbours differ visibly: ζ = 0.7 overshoots by ≈ 4.6 %, ζ = 1.5 lags the closed form
+    assert np.max(_step_response(mass, k, zeta=0.7) / x_inf) > 1.03
+    slow = _step_response(mass, k, zeta=1.5)
+    assert np.max(np.abs(slow - closed)) > 0.08 * abs(x_inf)
+
+
 def test_zero_error_and_on_target_gives_zero_correction_even_while_moving():
     adm = Admittance(DT, limiter=ReferenceLimiter(DT, 0.25, 2.0, 1.0, 10.0))
     adm.reset([0.4, 0.1, 0.3], Q0)

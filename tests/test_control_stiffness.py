@@ -133,16 +133,27 @@ def test_directional_unexpected_contact_softens_with_hysteresis():
     assert not law.soft[0]
 
 
-def test_directional_dither_free_near_threshold():
-    """|F_d| hovering around the on-threshold must not flip the role every update."""
+def test_directional_dither_free_across_both_thresholds():
+    """|F_d| dithering across the on (5 N) *and* the off (2 N) threshold must not flip the role: it switches
+    on once, and the release needs t_release (0.2 s = 20 updates) below the off threshold, which the noise
+    never gives; a real release (held below 2 N) still happens, and only after t_release."""
     law = _law("directional")
     rng = np.random.default_rng(0)
-    flips, prev = 0, law.soft[2]
+    flips, prev, below_off = 0, law.soft[2], 0
     for _ in range(500):
-        law.update([0, 0, 0], [0, 0, 4.0 + rng.uniform(-1.5, 1.5)])
+        fd = 3.5 + rng.uniform(-2.5, 2.5)
+        below_off += fd < DIR["f_demand_off"]
+        law.update([0, 0, 0], [0, 0, fd])
         flips += law.soft[2] != prev
         prev = law.soft[2]
-    assert flips <= 1
+    assert below_off > 50, "the dither must cross the release threshold often"
+    assert flips == 1 and law.soft[2]
+    for _ in range(15):  # 0.15 s below the off threshold: still force-controlled
+        law.update([0, 0, 0], [0, 0, 1.0])
+    assert law.soft[2]
+    for _ in range(10):  # past 0.2 s: released
+        law.update([0, 0, 0], [0, 0, 1.0])
+    assert not law.soft[2]
 
 
 def test_bad_parameters():

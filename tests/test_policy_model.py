@@ -146,26 +146,34 @@ def test_stage2_init_from_stage1_is_exact(tmp_path, data):
     assert not torch.equal(b1, a1) and not torch.allclose(b1, b2)
 
 
-def test_variants_use_force_where_they_should(data):
-    pre_batch = None
-    outputs = {}
-    for variant in ("pi0", "pi0_force_state", "forcevla", "ccvla_no_history", "ccvla_single_stage"):
-        stage = 2 if variant == "ccvla_no_history" else 1
-        policy, pre, _ = tiny_policy(H, chunk=T, variant=variant, stage=stage)
-        m = policy.model
-        assert (m.force_history_encoder is not None) == (variant == "ccvla_single_stage")
-        assert (m.force_rt_mapper is not None) == (variant not in ("pi0", "pi0_force_state"))
-        if pre_batch is None:
-            pre_batch = pre(raw_batch(data, range(2)))
-        batch = dict(pre_batch)
-        noise = torch.randn(2, T, policy.config.max_action_dim)
-        base = policy.predict_action_chunk(batch, noise=noise)
-        wrench = dict(batch)
-        wrench["observation.state"] = batch["observation.state"].clone()
-        wrench["observation.state"][:, 7:13] += 2.0
-        outputs[variant] = torch.equal(base, policy.predict_action_chunk(wrench, noise=noise))
-    assert outputs["pi0"], "the no-force pi0 ablation must ignore the wrench"
-    assert not outputs["pi0_force_state"], "pi0 + force-in-state must see the wrench"
+@pytest.mark.parametrize(
+    "variant,stage",
+    [("pi0", 1), ("pi0_force_state", 1), ("forcevla", 1), ("ccvla_single_stage", 1), ("ccvla_no_history", 2),
+     ("ccvla", 2)],
+)  # fmt: skip
+def test_variants_use_force_where_they_should(data, variant, stage):
+    """After one training step (the force paths start at exact zeros), every force variant's chunk depends
+    on the current wrench, the history variants' also on the wrench history; pi0 depends on neither."""
+    policy, pre, _ = tiny_policy(H, chunk=T, variant=variant, stage=stage)
+    m = policy.model
+    has_history = variant in ("ccvla_single_stage", "ccvla")
+    assert (m.force_history_encoder is not None) == has_history
+    assert (m.force_rt_mapper is not None) == (variant not in ("pi0", "pi0_force_state"))
+    opt = torch.optim.SGD(policy.get_optim_params(), lr=0.5)
+    loss, _ = _forward(policy, pre(raw_batch(data, range(8))))
+    loss.backward()
+    opt.step()
+
+    batch = pre(raw_batch(data, range(2)))
+    noise = torch.randn(2, T, policy.config.max_action_dim)
+    base = policy.predict_action_chunk(batch, noise=noise)
+    wrench = dict(batch, **{"observation.state": batch["observation.state"].clone()})
+    wrench["observation.state"][:, 7:13] += 2.0
+    history = dict(batch, **{"observation.wrench_history": batch["observation.wrench_history"].flip(1) + 1.0})
+    sees_wrench = not torch.equal(base, policy.predict_action_chunk(wrench, noise=noise))
+    sees_history = not torch.equal(base, policy.predict_action_chunk(history, noise=noise))
+    assert sees_wrench == (variant != "pi0"), f"{variant}: depends on the wrench = {sees_wrench}"
+    assert sees_history == has_history, f"{variant}: depends on the history = {sees_history}"
 
 
 def test_paper_size_parameter_count_on_meta():

@@ -156,8 +156,12 @@ def test_compensation_softens_contact_as_the_paper_says(rig):
     z_surface = intercept / k_env  # reference height where the contact force is zero
     assert 1e4 < k_env < 1e6, f"implausible contact stiffness {k_env:.0f} N/m"
 
-    # 2) the same operator motion, 15 mm "into" the board, with and without the compensated impedance
-    k_adm, depth = 1000.0, 0.015
+    # 2) the same operator motion "into" the board, with and without the compensated impedance. K_adm = K_e,
+    # so the paper's K_e (I + K_e K_adm⁻¹)⁻¹ = K_e / 2 is half of both K_adm and K_e: ±20 % tells them apart
+    k_adm = k_env
+    depth = 1.2 * 75.0 / k_env  # the plain K_e·Δx would be 90 N (a stop), the paper's K_e/2·Δx 45 N
+    k_new = float(equivalent_stiffness(k_env, k_adm))
+    assert k_new == pytest.approx(k_env / 2)
     path = _approach_path(start, xy, z_surface + 0.005, z_surface - depth, 0.01)
     n = len(path)
     robot.reset_scene(robot.scene_index)
@@ -168,7 +172,6 @@ def test_compensation_softens_contact_as_the_paper_says(rig):
     assert plain["stop"].any(), "the uncompensated (position) teleop should trip the 75 N stop"
     assert not comp["stop"].any(), f"compensated teleop tripped the stop: max {comp['fz'].max():.1f} N"
     f_comp = comp["fz"][-5:].mean()
-    k_new = float(equivalent_stiffness(k_env, k_adm))
     expected = k_new * depth
     print(
         f"K_e {k_env:.0f} N/m, K_enew {k_new:.0f} N/m: compensated {f_comp:.2f} N, formula {expected:.2f} N "
