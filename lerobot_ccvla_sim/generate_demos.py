@@ -593,6 +593,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="hidden per-episode physics (--robot.physics_variation; see the README)",
     )
     ap.add_argument("--history-len", type=int, default=None, help="wrench-history entries (robot default 10)")
+    ap.add_argument(
+        "--history-period-s", type=float, default=None, help="one wrench-history block mean (s; default 0.1)"
+    )
     ap.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     return ap
 
@@ -601,6 +604,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     extra: dict[str, Any] = {} if args.history_len is None else {"history_len": args.history_len}
+    if args.history_period_s is not None:
+        extra["history_period_s"] = args.history_period_s
     if args.physics_variation != "none":
         extra["physics_variation"] = args.physics_variation
     cfg = GenerateConfig(

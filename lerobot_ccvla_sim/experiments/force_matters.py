@@ -69,12 +69,14 @@ class Recipe:
     lr: float = 1e-3
     decay_lr: float = 1e-4
     warmup_steps: int = 200
-    chunk_size: int = 20
-    n_action_steps: int = 5
+    chunk_size: int = 10
+    n_action_steps: int = 2
     batch_size: int = 8
-    stage1_steps: int = 2000
+    stage1_steps: int = 3000
     stage2_steps: int = 1000
     num_workers: int = 1
+    history_len: int = 20  # wrench-history entries (dataset, policy, env)
+    history_period_s: float = 0.02  # one history block mean (s): 20 × 20 ms = the last 0.4 s
 
 
 def _exe(name: str) -> str:
@@ -83,7 +85,7 @@ def _exe(name: str) -> str:
     return str(path) if path.exists() else name
 
 
-def demo_step(work: Path, fam_id: str, fam: Family) -> Step:
+def demo_step(work: Path, fam_id: str, fam: Family, r: Recipe) -> Step:
     root = work / "data" / fam_id
     return Step(
         name=f"demos/{fam_id}",
@@ -95,6 +97,8 @@ def demo_step(work: Path, fam_id: str, fam: Family) -> Step:
             f"--repo-id=local/ccvla_{fam_id}",
             "--physics-variation=hidden",
             "--seed=0",
+            f"--history-len={r.history_len}",
+            f"--history-period-s={r.history_period_s}",
             "--overwrite",
             "--no-progress",
         ],
@@ -120,6 +124,7 @@ def train_step(
         f"--policy.scheduler_decay_lr={r.decay_lr}",
         f"--policy.chunk_size={r.chunk_size}",
         f"--policy.n_action_steps={r.n_action_steps}",
+        f"--policy.history_len={r.history_len}",
         f"--dataset.repo_id=local/ccvla_{fam_id}",
         f"--dataset.root={work / 'data' / fam_id}",
         "--dataset.video_backend=pyav",
@@ -144,7 +149,7 @@ def pretrained(train: Step) -> Path:
 
 
 def eval_step(
-    work: Path, fam_id: str, method: str, condition: str, policy: Path, episodes: int, seed: int
+    work: Path, fam_id: str, method: str, condition: str, policy: Path, episodes: int, seed: int, r: Recipe
 ) -> Step:
     out = work / "eval" / method / condition
     return Step(
@@ -156,6 +161,8 @@ def eval_step(
             "--env.type=ccvla_sim",
             f"--env.task={condition}",
             "--env.physics_variation=hidden",
+            f"--env.history_len={r.history_len}",
+            f"--env.history_period_s={r.history_period_s}",
             f"--env.metrics_path={out / 'metrics.jsonl'}",
             f"--eval.n_episodes={episodes}",
             "--eval.batch_size=2",
@@ -171,14 +178,20 @@ def eval_step(
 
 
 def build_plan(
-    work: Path, families: list[str], methods: list[str], r: Recipe, episodes: int, seed: int
+    work: Path,
+    families: list[str],
+    methods: list[str],
+    r: Recipe,
+    episodes: int,
+    seed: int,
+    conditions: list[str] | None = None,
 ) -> list[Step]:
     """Every step of the experiment, in the order it runs (each family: demos, trainings, evaluations)."""
     steps: list[Step] = []
     budget = r.stage1_steps + r.stage2_steps
     for fam_id in families:
         fam = FAMILIES[fam_id]
-        steps.append(demo_step(work, fam_id, fam))
+        steps.append(demo_step(work, fam_id, fam, r))
         policies: dict[str, Path] = {}
         if "ccvla" in methods:
             s1 = train_step(work, fam_id, "ccvla_stage1", "ccvla", 1, r.stage1_steps, r, None)
@@ -192,7 +205,8 @@ def build_plan(
                 policies[method] = pretrained(t)
         for method, path in policies.items():
             for condition in fam.eval_conditions:
-                steps.append(eval_step(work, fam_id, method, condition, path, episodes, seed))
+                if conditions is None or condition in conditions:
+                    steps.append(eval_step(work, fam_id, method, condition, path, episodes, seed, r))
     return steps
 
 
@@ -213,6 +227,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--families", type=_csv(tuple(FAMILIES)), default=list(FAMILIES), help="pb,pi,ow,wb")
     ap.add_argument("--methods", type=_csv(METHODS), default=list(METHODS), help="ccvla,pi0,pi0_force")
     ap.add_argument("--episodes", type=int, default=50, help="evaluation episodes per condition")
+    all_conditions = tuple(c for fam in FAMILIES.values() for c in fam.eval_conditions)
+    ap.add_argument(
+        "--conditions", type=_csv(all_conditions), default=None, help="evaluate only these conditions"
+    )
     ap.add_argument("--seed", type=int, default=1000, help="lerobot-eval --seed (>= 1000)")
     d = Recipe()
     ap.add_argument("--stage1-steps", type=int, default=d.stage1_steps, help="CC-VLA stage I steps")
@@ -235,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
         stage2_steps=args.stage2_steps,
     )
     work = args.work_dir.resolve()
-    steps = build_plan(work, args.families, args.methods, recipe, args.episodes, args.seed)
+    steps = build_plan(work, args.families, args.methods, recipe, args.episodes, args.seed, args.conditions)
     if args.dry_run:
         print(describe(steps))
         return 0
