@@ -5,10 +5,17 @@ Observations are exactly the dataset schema (DESIGN.md §4): ``pixels = {"front"
 ``step`` executes one 13-D action for ``1/fps`` s through VG-ACC at 500 Hz.
 
 Episode end: ``terminated`` on success or on a protective stop; ``truncated`` by the TimeLimit wrapper
-that ``gym.make`` adds (``max_episode_steps``). ``info`` carries ``is_success``, ``protective_stop`` and, at
-the end of an episode, ``episode_metrics`` (a dict of floats). Since ``lerobot-eval`` keeps only rewards and
+that ``gym.make`` adds (``max_episode_steps``). ``info`` carries ``is_success``, ``protective_stop``,
+``fault`` (the episode's latest fault message, e.g. a rejected NaN action or an F/T sensor fault, or None;
+see :mod:`lerobot_ccvla_sim.session`) and, at the end of an episode, ``episode_metrics`` (a dict of floats,
+with ``faults.<class>`` counts when there were faults). Since ``lerobot-eval`` keeps only rewards and
 success, the env also appends every finished episode's metrics as one JSON line to ``metrics_path``
 (see :mod:`.metrics_log`).
+
+Fault studies: ``reset(options={"ft_faults": [FTFault or dict, ...]})`` plans F/T faults for that episode
+(:class:`lerobot_ccvla_sim.ft_sensor.FTFault`; times in s since the reset),
+:meth:`CCVLASimEnv.inject_ft_fault` plans one now. Observations never carry NaN/Inf: the session
+records the last good reading instead.
 """
 
 from __future__ import annotations
@@ -94,9 +101,16 @@ class CCVLASimEnv(gym.Env):
             self._finish_episode()
         self._episode_seed = seed
         self.session.reset(self.np_random)
+        for fault in (options or {}).get("ft_faults", ()):
+            self.session.sim._ft.add_fault(fault)
         self._episode_done = False
         self._last_obs = self.session.observation()
-        return self._last_obs, {"is_success": False, "protective_stop": False, "task": self.task_description}
+        info = {"is_success": False, "protective_stop": False, "task": self.task_description, "fault": None}
+        return self._last_obs, info
+
+    def inject_ft_fault(self, kind: str, start_s: float, duration_s: float, **params):
+        """Plan an F/T fault in this episode (see :meth:`SimSession.inject_ft_fault`); returns the FTFault."""
+        return self.session.inject_ft_fault(kind, start_s, duration_s, **params)
 
     def step(self, action):
         a = np.asarray(action, dtype=np.float64).reshape(-1)
@@ -107,7 +121,12 @@ class CCVLASimEnv(gym.Env):
         success = self.session.succeeded
         stop = self.session.protective_stop
         terminated = success or stop
-        info: dict[str, Any] = {"is_success": success, "protective_stop": stop, "task": self.task_description}
+        info: dict[str, Any] = {
+            "is_success": success,
+            "protective_stop": stop,
+            "task": self.task_description,
+            "fault": self.session.fault,
+        }
         if terminated or self.session.steps >= self._task.info.max_steps:
             info["episode_metrics"] = self._finish_episode()
         return self._last_obs, float(success), terminated, False, info

@@ -39,7 +39,10 @@ like outside lerobot-record (one scene) — use ``"clock"`` then. Replaying epis
 ``--robot.episode_index=k`` (same scene seed).
 
 Protective stop (75 N filtered): logged once per episode with the controller's reason; the robot holds its
-pose, observations stay valid, the stop clears at the next scene reset. ``--display_data=true`` also logs,
+pose, observations stay valid, the stop clears at the next scene reset. Other faults (F/T sensor faults, a
+NaN action, a target outside the workspace box; see :mod:`lerobot_ccvla_sim.session`) are logged once per
+class and scene with their reason (:attr:`CCVLAUR5eSim.fault`); the observation never carries NaN/Inf.
+``--display_data=true`` also logs,
 besides lerobot's own state/action scalars and images, ``ccvla/force/{measured,desired,operator}_f{x,y,z}``,
 ``ccvla/stiffness/k{x,y,z}`` and ``ccvla/protective_stop`` to Rerun (headless: ``rerun --serve-grpc`` and
 ``--display_ip=127.0.0.1 --display_port=9876``).
@@ -181,6 +184,7 @@ class CCVLAUR5eSim(Robot):
         self._fps_checked = False
         self._display = False
         self._stop_logged = False
+        self._faults_logged: set[str] = set()
         self.operator_wrench = np.zeros(
             6
         )  # K_adm (x − x_h): contact force the operator's spring asks for (N)
@@ -258,6 +262,7 @@ class CCVLAUR5eSim(Robot):
         self.scene_index = int(index)
         self._hold = s.hold_action()
         self._stop_logged = False
+        self._faults_logged: set[str] = set()
 
     def _start_episode(self, index: int) -> None:
         self.phase = "episode"
@@ -351,6 +356,7 @@ class CCVLAUR5eSim(Robot):
         for cam in schema.CAMERA_NAMES:
             out[cam] = obs["pixels"][cam]
         self._surface_stop()
+        self._surface_fault()
         if self._display:
             self._log_extras()
         return out
@@ -358,6 +364,21 @@ class CCVLAUR5eSim(Robot):
     @property
     def protective_stop(self) -> bool:
         return bool(self.session is not None and self.session.protective_stop)
+
+    @property
+    def fault(self) -> str | None:
+        """The latest fault message of the current scene (None when there was none)."""
+        return None if self.session is None else self.session.fault
+
+    def _surface_fault(self) -> None:
+        f = self.fault
+        if f is None:
+            return
+        kind = f.split(":", 1)[0]
+        if kind not in self._faults_logged and kind != "protective_stop":
+            self._faults_logged.add(kind)
+            logger.warning("ccvla_ur5e_sim: FAULT in episode %d at t=%.2f s: %s", self.episode_index,
+                           self.session.sim.time, f)  # fmt: skip
 
     def _surface_stop(self) -> None:
         if self.protective_stop and not self._stop_logged:

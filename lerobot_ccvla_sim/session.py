@@ -18,12 +18,24 @@ noise, reseeded at every reset). The same seed reproduces all three; none is a f
 Observation vector (``agent_pos`` / ``observation.state``, see :mod:`lerobot_ccvla.schema`): TCP pose
 (base frame, rotvec relative to tool-down), gripper width, the controller's filtered wrench, and the wrench
 history as block means of the 500 Hz measured wrench over each history period, oldest first.
+
+Faults. The controller is the safety layer (see ``lerobot_ccvla.control.vgacc``, "Faults"): it gets every F/T
+reading as delivered, with its age, and holds its reference on a bad one. What the session *records* — the
+wrench history, the task's force metrics and the peak force — never takes a non-finite or implausible reading
+(beyond the controller's plausibility limit): such a sample is replaced by the last good one and counted
+(``fault_counts["sanitised_samples"]``). :attr:`SimSession.fault` is the latest fault message of the episode,
+:attr:`SimSession.fault_counts` the count per class; :meth:`SimSession.metrics` adds the non-zero counts as
+``faults.<class>``. The session gives the controller the sim's workspace box (``SessionConfig.workspace``)
+and a chunk timeout (``SessionConfig.chunk_timeout_s``) unless its config sets its own; every
+:meth:`SimSession.apply_action` brings a new chunk, so the timeout only acts when the sim runs on
+(:meth:`SimSession.run_for`) with no new action. F/T faults are injected with
+:meth:`SimSession.inject_ft_fault` (this episode) or ``SessionConfig.ft_faults`` (every episode).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import mujoco
 import numpy as np
@@ -31,7 +43,8 @@ import numpy as np
 from lerobot_ccvla import schema
 from lerobot_ccvla.control import VGACC, VGACCConfig
 from lerobot_ccvla.control.rotations import quat_to_action_rotvec
-from lerobot_ccvla_sim.sim_core import SimConfig, UR5eSim
+from lerobot_ccvla_sim.ft_sensor import FTFault
+from lerobot_ccvla_sim.sim_core import MujocoUR5e, SimConfig
 from lerobot_ccvla_sim.tasks.base import Task
 
 
@@ -46,6 +59,13 @@ class SessionConfig:
     log_profiles: bool = False  # keep 100 Hz force/stiffness profiles for plots and metrics
     sim: SimConfig = field(default_factory=SimConfig)  # the MuJoCo core
     controller: VGACCConfig = field(default_factory=VGACCConfig)  # VG-ACC
+    # box (m, base frame) the controller clamps chunk targets into, unless controller.workspace is set:
+    # "auto" = sim_workspace(sim.table_top_z); None = no box
+    workspace: str | tuple | None = "auto"
+    # s after the last chunk ended before the controller withdraws F_d, unless controller.chunk_timeout_s is
+    # set; never reached while actions keep coming (each apply_action is a new chunk); None = never
+    chunk_timeout_s: float | None = 0.5
+    ft_faults: tuple = ()  # FTFault (or dicts of its fields) injected at every reset (fault studies)
 
     def __post_init__(self) -> None:
         if self.fps <= 0 or self.fps > schema.CONTROL_HZ:
@@ -54,6 +74,31 @@ class SessionConfig:
             raise ValueError(f"history_len must be >= 1, got {self.history_len}")
         if self.history_period_s <= 0:
             raise ValueError(f"history_period_s must be > 0, got {self.history_period_s}")
+        if isinstance(self.workspace, str) and self.workspace != "auto":
+            raise ValueError(f"workspace must be 'auto', None or (min xyz, max xyz), got {self.workspace!r}")
+        if self.chunk_timeout_s is not None and not self.chunk_timeout_s > 0:
+            raise ValueError(f"chunk_timeout_s must be > 0 s or None, got {self.chunk_timeout_s!r}")
+        self.ft_faults = tuple(f if isinstance(f, FTFault) else FTFault(**f) for f in self.ft_faults)
+
+    def controller_config(self) -> VGACCConfig:
+        """``controller`` with the session's workspace box and chunk timeout filled in where it sets none."""
+        ws = sim_workspace(self.sim.table_top_z) if self.workspace == "auto" else self.workspace
+        changes = {}
+        if self.controller.workspace is None and ws is not None:
+            changes["workspace"] = ws
+        if self.controller.chunk_timeout_s is None and self.chunk_timeout_s is not None:
+            changes["chunk_timeout_s"] = self.chunk_timeout_s
+        return replace(self.controller, **changes) if changes else self.controller
+
+
+def sim_workspace(table_top_z: float = 0.0) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """The sim's workspace box (min xyz, max xyz), m, base frame: the tool-down reach of the arm along the
+    axes through the workspace centre (0.5, 0.13, 0.1) (x −0.68…0.88, y −0.74…0.74, z ≤ 0.58 m, measured with
+    the sim's IK), limited to the half-space in front of the base where the tasks and cameras are and to 10 cm
+    below the table top (a target pressed a few cm into a surface stays inside). The far corners of the box
+    are beyond the reach; there the IK does its best, as before. Every task's start, object and target lies
+    well inside (x 0.4–0.7, y −0.1–0.25, z −0.06–0.45)."""
+    return ((0.15, -0.45, float(table_top_z) - 0.10), (0.85, 0.70, 0.55))
 
 
 class SimSession:
@@ -62,9 +107,9 @@ class SimSession:
     def __init__(self, task: Task, config: SessionConfig | None = None) -> None:
         self.config = config or SessionConfig()
         self.task = task
-        self.sim = UR5eSim(self.config.sim, scene_hook=task.build)
+        self.sim = MujocoUR5e(self.config.sim, scene_hook=task.build)
         task.bind(self.sim)
-        self.controller = VGACC(self.config.controller)
+        self.controller = VGACC(self.config.controller_config())
         self.dt = self.sim.dt
         self._ticks_per_block = max(1, round(self.config.history_period_s / self.dt))
         self._ticks_per_s = round(1.0 / self.dt)
@@ -74,6 +119,7 @@ class SimSession:
         self._block_n = 0
         self._output = None
         self._stepped = False
+        self._last_age = 0.0
         self.operator_rng: np.random.Generator = np.random.default_rng(0)
         self.profiles: dict[str, list] = {}
         self._reset_stats()
@@ -93,14 +139,26 @@ class SimSession:
         )
         pos, quat = self.sim.tcp_pose()
         self.controller.reset(self.sim.time, pos, quat, self.sim.gripper_width())
+        ft = self.sim._ft
+        ft.clear_faults()
+        for f in self.config.ft_faults:
+            ft.add_fault(f)
         w = self.sim.wrench()
         self._history[:] = w
         self._block_sum = [0.0] * 6
         self._block_n = 0
         self._last_wrench = w.tolist()
+        self._sane_wrench = w.tolist()
+        self._last_age = 0.0
         self._output = None
         self._stepped = False
         self._reset_stats()
+
+    def inject_ft_fault(self, kind: str, start_s: float, duration_s: float, **params) -> FTFault:
+        """Plan an F/T fault for this episode (``lerobot_ccvla_sim.ft_sensor.FTFault``: ``kind`` "nan",
+        "inf", "spike", "freeze" or "noise" over ``[start_s, start_s + duration_s)`` s of sim time); a reset
+        clears it."""
+        return self.sim._ft.inject_fault(kind, start_s, duration_s, **params)
 
     def close(self) -> None:
         self.sim.close()
@@ -116,6 +174,7 @@ class SimSession:
             )
         period = 1.0 / self.config.fps
         end_tick = round((self.steps + 1) * self._ticks_per_s / self.config.fps)  # exact time base
+        self.controller.fault_counts = self.fault_counts  # the episode's counts, whichever controller runs
         self.controller.set_chunk(a[None, :], self.sim.time, period)
         self._run_ticks(max(1, end_tick - self._action_tick))
         self._action_tick = end_tick
@@ -129,6 +188,7 @@ class SimSession:
         """``n`` ticks of controller → servo IK → physics → F/T → task. Plain floats on purpose: this loop
         is the cost of every demonstration and evaluation (see ``benchmarks.wb_controller``)."""
         sim, ctrl, task = self.sim, self.controller, self.task
+        ctrl.fault_counts = self.fault_counts
         advance, servo, ft = ctrl.advance, sim.servo, sim._ft
         mj_step, model = mujoco.mj_step, sim.model
         hist_every = self._ticks_per_block
@@ -136,23 +196,36 @@ class SimSession:
         dt = self.dt
         data = sim.data
         w = self._last_wrench
+        age = self._last_age
+        sane = self._sane_wrench  # the last reading fit to record (finite, plausible)
+        flim, tlim = ctrl.config.sensor_fault_limits
+        flim2, tlim2 = flim * flim, tlim * tlim
+        n_bad = 0
         grip_cmd = None
         bs0, bs1, bs2, bs3, bs4, bs5 = self._block_sum
         block_n = self._block_n
         peak, peak_f = self.peak_force, self.max_filtered_force
         for _ in range(n):
-            pos, quat, vel, omega, grip = advance(data.time + dt, w)
+            pos, quat, vel, omega, grip = advance(data.time + dt, w, age)
             servo(pos, quat, (*vel, *omega))
             if grip != grip_cmd:
                 sim.command_gripper(grip)
                 grip_cmd = grip
             # the physics step; servo() rewrites the whole arm command before every step, so the one-step
-            # velocity feed-forward needs no reset here (UR5eSim.step_once does that for other callers)
+            # velocity feed-forward needs no reset here (MujocoUR5e.step_once does that for other callers)
             mj_step(model, data)
             ft.update()
             w = ft.filtered
-            task.on_control_step(sim, w)
+            age = ft.age
             w0, w1, w2, w3, w4, w5 = w
+            f2 = w0 * w0 + w1 * w1 + w2 * w2
+            if f2 <= flim2 and w3 * w3 + w4 * w4 + w5 * w5 <= tlim2:  # NaN fails the comparisons
+                sane = w
+            else:  # record the last good reading instead (the controller reports the fault)
+                n_bad += 1
+                w0, w1, w2, w3, w4, w5 = sane
+                f2 = w0 * w0 + w1 * w1 + w2 * w2
+            task.on_control_step(sim, sane)
             bs0, bs1, bs2, bs3, bs4, bs5 = bs0 + w0, bs1 + w1, bs2 + w2, bs3 + w3, bs4 + w4, bs5 + w5
             block_n += 1
             if block_n >= hist_every:
@@ -161,7 +234,6 @@ class SimSession:
                                      bs4 / block_n, bs5 / block_n)  # fmt: skip
                 bs0 = bs1 = bs2 = bs3 = bs4 = bs5 = 0.0
                 block_n = 0
-            f2 = w0 * w0 + w1 * w1 + w2 * w2
             if f2 > peak * peak:
                 peak = math.sqrt(f2)
             fw = ctrl.filtered_wrench
@@ -170,13 +242,31 @@ class SimSession:
                 peak_f = math.sqrt(f2)
             self._tick += 1
             if log_every and self._tick % log_every == 0:
-                self._log(ctrl.output(), w)
+                self._log(ctrl.output(), sane)
         self._block_sum = [bs0, bs1, bs2, bs3, bs4, bs5]
         self._block_n = block_n
         self.peak_force, self.max_filtered_force = peak, peak_f
         self._last_wrench = w
+        self._last_age = age
+        self._sane_wrench = sane
         self._output = None
         self._stepped = True
+        if n_bad:
+            c = self.fault_counts
+            c["sanitised_samples"] = c.get("sanitised_samples", 0) + n_bad
+        if ctrl.fault is not None:
+            self._note_fault()
+
+    def _note_fault(self) -> None:
+        f = self.controller.fault
+        if f is not None:
+            self.fault = f
+
+    @property
+    def fault_counts(self) -> dict[str, int]:
+        """Faults of this episode by class (controller classes, plus ``sanitised_samples``: F/T readings the
+        record took the last good value for), counted per control tick or per rejected/clamped chunk."""
+        return self._fault_counts
 
     @property
     def last_output(self):
@@ -232,6 +322,9 @@ class SimSession:
 
     # ------------------------------------------------------------------ metrics
     def _reset_stats(self) -> None:
+        self.fault: str | None = None  # the latest fault message of this episode (controller's), or None
+        self._fault_counts: dict[str, int] = {}
+        self.controller.fault_counts = self._fault_counts
         self.steps = 0
         self._tick = 0
         self._action_tick = 0
@@ -263,6 +356,7 @@ class SimSession:
             "max_filtered_force": float(self.max_filtered_force),
             "episode_steps": float(self.steps),
         }
+        m.update({f"faults.{k}": float(v) for k, v in sorted(self.fault_counts.items()) if v})
         m.update(self.task.metrics())
         return m
 

@@ -116,7 +116,7 @@ def _subtree_bodies(model: mujoco.MjModel, root: int) -> list[int]:
     return out
 
 
-class UR5eSim:
+class MujocoUR5e:
     """UR5e + wrist F/T + parallel gripper + cameras in MuJoCo, stepped at dt = 2 ms.
 
     Args:
@@ -543,7 +543,7 @@ class UR5eSim:
             self._renderer.close()
             self._renderer = None
 
-    def __enter__(self) -> UR5eSim:
+    def __enter__(self) -> MujocoUR5e:
         return self
 
     def __exit__(self, *exc: object) -> None:

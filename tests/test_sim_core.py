@@ -10,7 +10,7 @@ import pytest
 
 from lerobot_ccvla import schema
 from lerobot_ccvla.control import quat_from_rotvec, quat_mul
-from lerobot_ccvla_sim.sim_core import FLANGE_TO_TCP, HOME_Q, HOME_TCP_POS, TABLE_TOP_Z, SimConfig, UR5eSim
+from lerobot_ccvla_sim.sim_core import FLANGE_TO_TCP, HOME_Q, HOME_TCP_POS, TABLE_TOP_Z, MujocoUR5e, SimConfig
 
 # UR5e DH table (UR's published values).
 DH_D = (0.1625, 0.0, 0.0, 0.1333, 0.0997, 0.0996)
@@ -63,8 +63,8 @@ def rot_angle(r_a: np.ndarray, r_b: np.ndarray) -> float:
 
 
 @pytest.fixture(scope="module")
-def sim() -> UR5eSim:
-    s = UR5eSim(SimConfig())
+def sim() -> MujocoUR5e:
+    s = MujocoUR5e(SimConfig())
     yield s
     s.close()
 
@@ -75,7 +75,7 @@ def configs(n: int, seed: int = 0, spread: float = math.pi) -> list[np.ndarray]:
 
 
 # ---------------------------------------------------------------------------------------------- model
-def test_model_options_and_structure(sim: UR5eSim) -> None:
+def test_model_options_and_structure(sim: MujocoUR5e) -> None:
     m = sim.model
     assert sim.dt == pytest.approx(0.002)
     assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
@@ -102,14 +102,14 @@ def test_model_options_and_structure(sim: UR5eSim) -> None:
     assert np.all(m.actuator_biasprm[:6, 2] < 0)
 
 
-def test_home_has_no_contacts(sim: UR5eSim) -> None:
+def test_home_has_no_contacts(sim: MujocoUR5e) -> None:
     sim.reset()
     assert sim.data.ncon == 0
     assert HOME_TCP_POS[2] - TABLE_TOP_Z == pytest.approx(0.2979, abs=1e-3)
 
 
 # ---------------------------------------------------------------------------------------------- kinematics
-def test_fk_matches_ur5e_dh_table(sim: UR5eSim) -> None:
+def test_fk_matches_ur5e_dh_table(sim: MujocoUR5e) -> None:
     d = mujoco.MjData(sim.model)
     flange = sim.model.site("flange").id
     for q in configs(8):
@@ -126,13 +126,13 @@ def test_fk_matches_ur5e_dh_table(sim: UR5eSim) -> None:
         np.testing.assert_allclose(quat_to_mat(quat), r_dh, atol=1e-6)
 
 
-def test_home_tcp_is_tool_down(sim: UR5eSim) -> None:
+def test_home_tcp_is_tool_down(sim: MujocoUR5e) -> None:
     pos, quat = sim.fk(HOME_Q)
     np.testing.assert_allclose(quat_to_mat(quat), schema.R_TOOL_DOWN, atol=1e-9)
     np.testing.assert_allclose(pos, HOME_TCP_POS, atol=1e-4)
 
 
-def test_fk_does_not_touch_live_data(sim: UR5eSim) -> None:
+def test_fk_does_not_touch_live_data(sim: MujocoUR5e) -> None:
     sim.reset()
     before = sim.data.qpos.copy(), sim.data.site_xpos.copy()
     sim.fk(HOME_Q + 0.3)
@@ -140,7 +140,7 @@ def test_fk_does_not_touch_live_data(sim: UR5eSim) -> None:
     np.testing.assert_array_equal(sim.data.site_xpos, before[1])
 
 
-def test_ik_round_trip(sim: UR5eSim) -> None:
+def test_ik_round_trip(sim: MujocoUR5e) -> None:
     for q in configs(6, seed=1, spread=0.5)[1:]:
         pos, quat = sim.fk(q)
         q_sol = sim.ik(pos, quat, q_init=HOME_Q)
@@ -149,7 +149,7 @@ def test_ik_round_trip(sim: UR5eSim) -> None:
         assert rot_angle(quat_to_mat(quat2), quat_to_mat(quat)) < 1e-6
 
 
-def test_ik_unreachable_raises(sim: UR5eSim) -> None:
+def test_ik_unreachable_raises(sim: MujocoUR5e) -> None:
     with pytest.raises(ValueError, match="out of reach"):
         sim.ik(np.array([2.0, 0.0, 0.3]), mat_to_quat(schema.R_TOOL_DOWN))
     with pytest.raises(ValueError, match="quaternion"):
@@ -157,7 +157,7 @@ def test_ik_unreachable_raises(sim: UR5eSim) -> None:
 
 
 # ---------------------------------------------------------------------------------------------- F/T
-def _apply_at_point(sim: UR5eSim, force: np.ndarray, point: np.ndarray) -> None:
+def _apply_at_point(sim: MujocoUR5e, force: np.ndarray, point: np.ndarray) -> None:
     """Apply ``force`` (world) at ``point`` (world) on the palm via xfrc_applied (which acts at the CoM)."""
     palm = sim.model.body("palm").id
     sim.data.xfrc_applied[palm, :3] = force
@@ -165,7 +165,7 @@ def _apply_at_point(sim: UR5eSim, force: np.ndarray, point: np.ndarray) -> None:
 
 
 @pytest.mark.parametrize("dq", [np.zeros(6), np.array([0.2, 0.1, -0.3, 0.5, 0.4, 0.8])])
-def test_wrench_reads_applied_force_with_documented_sign(sim: UR5eSim, dq: np.ndarray) -> None:
+def test_wrench_reads_applied_force_with_documented_sign(sim: MujocoUR5e, dq: np.ndarray) -> None:
     sim.reset(HOME_Q + dq)  # tool down, and tilted / rotated: the reading is in the base frame either way
     f_up = np.array([0.0, 0.0, 10.0])
     f_side = np.array([5.0, 0.0, 0.0])
@@ -193,7 +193,7 @@ def test_wrench_reads_applied_force_with_documented_sign(sim: UR5eSim, dq: np.nd
 
 @pytest.mark.parametrize("dq", [np.zeros(6), np.array([0.3, -0.2, 0.4, 0.6, 0.5, 1.0])])
 def test_tool_weight_removed_without_tare(dq: np.ndarray) -> None:
-    s = UR5eSim(SimConfig(ft_lpf_hz=0.0))
+    s = MujocoUR5e(SimConfig(ft_lpf_hz=0.0))
     s.reset(HOME_Q + dq, tare=False)
     s.step(50)
     assert np.abs(s.wrench()[:3]).max() < 0.02 * s.tool_mass * 9.81  # weight 8.8 N removed to < 2 %
@@ -208,8 +208,8 @@ def test_attached_tool_joins_sensor_subtree() -> None:
         box.add_freejoint()
         box.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.03, 0.03, 0.03], mass=0.2)
 
-    base = UR5eSim()
-    s = UR5eSim(SimConfig(ft_lpf_hz=0.0), scene_hook=hook)
+    base = MujocoUR5e()
+    s = MujocoUR5e(SimConfig(ft_lpf_hz=0.0), scene_hook=hook)
     assert s.model.nq == base.model.nq + 7
     assert s.tool_mass == pytest.approx(base.tool_mass + 0.25)
     assert s.model.geom("eraser_pad").id in s.tool_geom_ids()
@@ -221,7 +221,7 @@ def test_attached_tool_joins_sensor_subtree() -> None:
 
 @pytest.mark.parametrize("table_z", [TABLE_TOP_Z, -0.06])
 def test_press_on_table_sensor_matches_contact_ground_truth(table_z: float) -> None:
-    s = UR5eSim(SimConfig(table_top_z=table_z))
+    s = MujocoUR5e(SimConfig(table_top_z=table_z))
     quat = mat_to_quat(schema.R_TOOL_DOWN)
     # pads reach 15 mm past the TCP; start 5 mm above the table, then descend 5.5 mm (≈0.5 mm interference)
     start = np.array([0.5, 0.13, table_z + 0.015 + 0.005])
@@ -239,9 +239,9 @@ def test_press_on_table_sensor_matches_contact_ground_truth(table_z: float) -> N
 
 
 def test_noise_and_low_pass_filter() -> None:
-    raw = UR5eSim(SimConfig(ft_noise_std=1.0, ft_lpf_hz=0.0, seed=3))
-    lpf = UR5eSim(SimConfig(ft_noise_std=1.0, ft_lpf_hz=20.0, seed=3))
-    again = UR5eSim(SimConfig(ft_noise_std=1.0, ft_lpf_hz=0.0, seed=3))
+    raw = MujocoUR5e(SimConfig(ft_noise_std=1.0, ft_lpf_hz=0.0, seed=3))
+    lpf = MujocoUR5e(SimConfig(ft_noise_std=1.0, ft_lpf_hz=20.0, seed=3))
+    again = MujocoUR5e(SimConfig(ft_noise_std=1.0, ft_lpf_hz=0.0, seed=3))
     a, b, c = [], [], []
     for _ in range(1500):
         for s, out in ((raw, a), (lpf, b), (again, c)):
@@ -255,7 +255,7 @@ def test_noise_and_low_pass_filter() -> None:
 
 
 # ---------------------------------------------------------------------------------------------- servo
-def _track(s: UR5eSim, use_twist: bool, speed: float = 0.1, duration: float = 0.8) -> float:
+def _track(s: MujocoUR5e, use_twist: bool, speed: float = 0.1, duration: float = 0.8) -> float:
     """Follow a line at ``speed`` m/s (0.1 s ramp-up); max TCP error (m) after the ramp."""
     s.reset()
     p0, quat = s.fk(HOME_Q)
@@ -275,16 +275,16 @@ def _track(s: UR5eSim, use_twist: bool, speed: float = 0.1, duration: float = 0.
 
 
 def test_command_pose_tracks_moving_target() -> None:
-    s = UR5eSim()
+    s = MujocoUR5e()
     err_twist = _track(s, use_twist=True)
     err_fd = _track(s, use_twist=False)
-    no_ff = UR5eSim(SimConfig(velocity_ff=False))
+    no_ff = MujocoUR5e(SimConfig(velocity_ff=False))
     err_no_ff = _track(no_ff, use_twist=True)
     assert err_twist < 2e-3 and err_fd < 2e-3
     assert err_twist < err_no_ff  # the velocity feed-forward removes the servo's viscous lag
 
 
-def test_joint_speed_is_clamped(sim: UR5eSim) -> None:
+def test_joint_speed_is_clamped(sim: MujocoUR5e) -> None:
     sim.reset()
     pos, quat = sim.fk(HOME_Q + np.array([0.8, 0.3, -0.4, 0.2, 0.5, 0.9]))
     prev = sim.q_cmd
@@ -296,7 +296,7 @@ def test_joint_speed_is_clamped(sim: UR5eSim) -> None:
     assert np.abs(sim.arm_qd()).max() < 1.1 * math.pi
 
 
-def test_gripper_width_and_coupling(sim: UR5eSim) -> None:
+def test_gripper_width_and_coupling(sim: MujocoUR5e) -> None:
     sim.reset(gripper_width=0.08)
     assert sim.gripper_width() == pytest.approx(0.08, abs=5e-4)
     sim.command_gripper(0.03)
@@ -310,7 +310,7 @@ def test_gripper_width_and_coupling(sim: UR5eSim) -> None:
     assert sim.gripper_width() == pytest.approx(schema.GRIPPER_MAX_WIDTH, abs=1e-3)
 
 
-def test_tcp_twist_matches_finite_difference(sim: UR5eSim) -> None:
+def test_tcp_twist_matches_finite_difference(sim: MujocoUR5e) -> None:
     sim.reset()
     p0, quat = sim.fk(HOME_Q)
     v = np.array([0.05, 0.03, -0.04])
@@ -324,7 +324,7 @@ def test_tcp_twist_matches_finite_difference(sim: UR5eSim) -> None:
     np.testing.assert_allclose(tw[3:], 0.0, atol=0.02)
 
 
-def test_bad_inputs_raise(sim: UR5eSim) -> None:
+def test_bad_inputs_raise(sim: MujocoUR5e) -> None:
     with pytest.raises(ValueError, match="pos"):
         sim.command_pose(np.zeros(2), np.array([0.0, 1.0, 0.0, 0.0]))
     with pytest.raises(ValueError, match="non-finite"):
@@ -342,12 +342,12 @@ def test_bad_inputs_raise(sim: UR5eSim) -> None:
         with pytest.raises(ValueError):
             SimConfig(**bad)
     with pytest.raises(ValueError, match="not in the scene"):
-        UR5eSim(SimConfig(cameras=("front", "top")))
+        MujocoUR5e(SimConfig(cameras=("front", "top")))
 
 
 # ---------------------------------------------------------------------------------------------- rendering
 def test_render_shapes() -> None:
-    s = UR5eSim(SimConfig(image_size=64))
+    s = MujocoUR5e(SimConfig(image_size=64))
     try:
         try:
             imgs = s.render()
@@ -364,7 +364,7 @@ def test_render_shapes() -> None:
         s.close()
 
 
-def test_hold_freezes_at_measured_configuration(sim: UR5eSim) -> None:
+def test_hold_freezes_at_measured_configuration(sim: MujocoUR5e) -> None:
     sim.reset()
     p0, quat = sim.fk(HOME_Q)
     for k in range(100):  # moving at 0.1 m/s, then stop dead
@@ -382,7 +382,7 @@ def test_hold_freezes_at_measured_configuration(sim: UR5eSim) -> None:
 def test_servo_fast_path_matches_command_pose(full_every: int) -> None:
     """The session's servo() must command what command_pose() commands: exactly with a full DLS step every
     tick, and within micrometres with resolved-rate steps in between (the default)."""
-    a, b = UR5eSim(), UR5eSim(SimConfig(ik_full_every=full_every))
+    a, b = MujocoUR5e(), MujocoUR5e(SimConfig(ik_full_every=full_every))
     p0, q0 = a.tcp_pose()
     worst_q, worst_tcp = 0.0, 0.0
     for k in range(500):  # 1 s of a moving, turning target
@@ -406,7 +406,7 @@ def test_servo_fast_path_matches_command_pose(full_every: int) -> None:
 
 def test_servo_is_unaffected_by_an_ik_query() -> None:
     """A task calling sim.ik() mid-episode must not touch the resolved-rate state of servo()."""
-    a, b = UR5eSim(), UR5eSim()
+    a, b = MujocoUR5e(), MujocoUR5e()
     p0, q0 = a.tcp_pose()
     for k in range(40):
         if k == 10:

@@ -15,6 +15,11 @@ protective stop, plus a cheap NaN/Inf check.
 * :class:`WrenchFilter` is a first-order low-pass (exact discretisation ``α = 1 − exp(−2π f_c dt)``).
 * :class:`ProtectiveStop` trips when the *filtered* force norm (optionally the torque norm) exceeds its limit
   and stays latched until :meth:`ProtectiveStop.reset`; raw 1–2 ms impact spikes do not trip it.
+* :class:`SensorGuard` decides, per F/T sample and before anything else sees it, whether the sample is
+  usable: finite, plausible (|F| and |τ| far below what any contact could produce: by default 10 × the
+  protective stop) and fresh (no older than ``timeout_s``). A sample that fails is a *sensor* fault, not
+  contact: it never reaches the filter, the stop or the admittance, and the controller holds its last good
+  reference. It also estimates the white-noise level of the stream (report only, see the class).
 """
 
 from __future__ import annotations
@@ -23,7 +28,14 @@ import math
 
 from .rotations import _qexp, _qlog, _qmul
 
-__all__ = ["FeedForwardRamp", "ProtectiveStop", "ReferenceLimiter", "WrenchFilter", "all_finite"]
+__all__ = [
+    "FeedForwardRamp",
+    "ProtectiveStop",
+    "ReferenceLimiter",
+    "SensorGuard",
+    "WrenchFilter",
+    "all_finite",
+]
 
 
 def all_finite(values) -> bool:
@@ -255,3 +267,118 @@ class ProtectiveStop:
                 self.tripped = True
                 self.reason = f"protective_stop: filtered |tau| = {tq:.2f} N·m > {self.torque_limit:g} N·m"
         return self.tripped
+
+
+class SensorGuard:
+    """Plausibility gate on each F/T sample (6 floats, N and N·m) and its age (s); see the module docstring.
+
+    :meth:`check` returns :data:`GOOD`, :data:`NOISY` (usable, but the stream looks like a noise burst) or
+    :data:`BAD` (unusable: :attr:`kind` and :attr:`message` say why). Classes of a bad sample, first match:
+
+    * ``nonfinite_wrench``: NaN/Inf in any entry;
+    * ``stale_wrench``: the sample is older than ``timeout_s`` (the stream froze);
+    * ``implausible_wrench``: |F| > ``force_limit`` (N) or |τ| > ``torque_limit`` (N·m): far beyond the
+      protective stop, so a sensor or transport fault (a bit flip, a wrong scale), never a contact force.
+
+    The clean path costs two squared norms, three comparisons (NaN fails every comparison) and the noise
+    monitor's few multiplications: plain floats, no numpy.
+
+    Noise monitor (``noise_std`` N, None = off). For white noise of σ per force axis the increments
+    Δf_k = f_k − f_{k−1} are anti-correlated: E[−Δf_k·Δf_{k−1}] = 3σ² (summed over x, y, z), while a contact
+    transient or a ramp gives positively correlated increments. An exponential average of −Δf_k·Δf_{k−1}
+    (time constant ``noise_tau_s``), each term clipped to ±4× the threshold so that a single contact
+    snap (one large up-and-down) cannot reach it, above 3·``noise_std``² flags the stream as :data:`NOISY`.
+    On the scripted episodes of every task (clean, with and without 0.5 N sensor noise and the hidden physics)
+    the estimate peaked at 12 N rms (the eraser pad's stick-slip while wiping, WB-OOD); VG-ACC's default
+    ``sensor_noise_std`` is 25 N. It only
+    *reports*: a noisy sample within the plausibility limits is still used, since no control change can
+    be made on a statistic that a clean chattering contact might also reach; the 30 Hz filter (stop and
+    stiffness law), the implausible-sample gate and the reference speed/acceleration limits bound the
+    response to it.
+    """
+
+    GOOD = 0
+    NOISY = 1
+    BAD = 2
+
+    def __init__(
+        self,
+        dt: float,
+        force_limit: float,
+        torque_limit: float,
+        timeout_s: float,
+        noise_std: float | None = None,
+        noise_tau_s: float = 0.02,
+    ) -> None:
+        for name, v in (("dt", dt), ("force_limit", force_limit), ("torque_limit", torque_limit),
+                        ("timeout_s", timeout_s), ("noise_tau_s", noise_tau_s)):  # fmt: skip
+            if not (v > 0.0 and math.isfinite(v)):
+                raise ValueError(f"SensorGuard: {name} must be a positive finite number, got {v}")
+        if noise_std is not None and not (noise_std > 0.0 and math.isfinite(noise_std)):
+            raise ValueError(f"SensorGuard: noise_std must be > 0 or None, got {noise_std}")
+        self.dt = float(dt)
+        self.force_limit, self.torque_limit = float(force_limit), float(torque_limit)
+        self.timeout_s = float(timeout_s)
+        self.noise_std = noise_std
+        self._f2, self._t2 = self.force_limit**2, self.torque_limit**2
+        self._beta = min(1.0, self.dt / noise_tau_s)
+        self._noise_thr = 3.0 * noise_std * noise_std if noise_std is not None else math.inf
+        self._cap = 4.0 * self._noise_thr  # one impact's up-and-down moves the average by <= 0.4·threshold
+        self.reset()
+
+    def reset(self) -> None:
+        self.kind: str | None = None  # class of the last bad (or noisy) sample
+        self.message: str | None = None
+        self.bad_s = 0.0  # how long the samples have been bad in a row (s)
+        self.noise = 0.0  # the exponential average of −Δf_k·Δf_{k−1} (N²), ≈ 3σ² for white noise
+        self._prev = (0.0, 0.0, 0.0)
+        self._dprev = (0.0, 0.0, 0.0)
+
+    def check(self, w, age: float = 0.0) -> int:
+        """Classify one sample ``w`` (6 floats) that is ``age`` seconds old; see the class docstring."""
+        w0, w1, w2, w3, w4, w5 = w
+        if (
+            w0 * w0 + w1 * w1 + w2 * w2 <= self._f2
+            and w3 * w3 + w4 * w4 + w5 * w5 <= self._t2
+            and age <= self.timeout_s
+        ):
+            self.bad_s = 0.0
+            p0, p1, p2 = self._prev
+            d0, d1, d2 = w0 - p0, w1 - p1, w2 - p2
+            e0, e1, e2 = self._dprev
+            self._prev = (w0, w1, w2)
+            self._dprev = (d0, d1, d2)
+            c = -(d0 * e0 + d1 * e1 + d2 * e2)
+            c = self._cap if c > self._cap else (-self._cap if c < -self._cap else c)
+            self.noise += self._beta * (c - self.noise)
+            if self.noise > self._noise_thr:
+                self.kind = "ft_noise"
+                self.message = (
+                    f"ft_noise: the F/T stream looks like white noise of about "
+                    f"{math.sqrt(self.noise / 3.0):.0f} N rms per axis (> {self.noise_std:g} N); reported "
+                    "only: the 30 Hz filter, the implausible-sample gate and the reference limits bound the "
+                    "response"
+                )
+                return self.NOISY
+            return self.GOOD
+        self.bad_s += self.dt
+        if not all_finite(w):
+            self.kind = "nonfinite_wrench"
+            self.message = f"nonfinite_wrench: {list(w)}; holding the last good reference"
+        elif age > self.timeout_s:
+            self.kind = "stale_wrench"
+            self.message = (
+                f"stale_wrench: no new F/T sample for {age * 1e3:.0f} ms (> {self.timeout_s * 1e3:.0f} ms): "
+                f"the stream froze; holding the last good reference for {self.bad_s * 1e3:.0f} ms"
+            )
+        else:
+            f = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+            tq = math.sqrt(w3 * w3 + w4 * w4 + w5 * w5)
+            self.kind = "implausible_wrench"
+            self.message = (
+                f"implausible_wrench: |F| = {f:.0f} N, |tau| = {tq:.1f} N·m exceeds the plausibility limit "
+                f"({self.force_limit:g} N, {self.torque_limit:g} N·m): an F/T sensor fault, not contact; the "
+                "sample is discarded (not filtered, not fed to the admittance or the stop) and the last good "
+                "reference is held"
+            )
+        return self.BAD

@@ -2,7 +2,8 @@
 
 Per :meth:`VGACC.step` (all in the base frame, SI units):
 
-1. NaN/Inf guard on the measured wrench; 30 Hz low-pass of the wrench; protective stop on the filtered |F|.
+1. Sensor guard on the measured wrench (NaN/Inf, implausible, stale: "Faults" below); 30 Hz low-pass of the
+   wrench; protective stop on the filtered |F|.
 2. Trajectory layer: the chunk is sampled at ``t`` → target pose x_d, its velocity, gripper width, F_d.
 3. Feed-forward ramp on F_d (rises over ``ff_ramp_s``).
 4. Stiffness law every ``stiffness_update_every`` steps on the filtered force error F_ext − F_d.
@@ -35,6 +36,25 @@ direction of the filtered force at the trip) by ``stop_backoff_m`` at ``stop_bac
 reference limiter, then holds; the orientation and gripper are held. Latched until :meth:`VGACC.reset`;
 ``fault`` carries the reason.
 
+Faults (``fault`` names the class first, then the reason; :attr:`VGACC.fault_counts` counts them):
+
+* ``nonfinite_wrench`` / ``implausible_wrench`` / ``stale_wrench``: the F/T sample is NaN/Inf, beyond the
+  plausibility limit (``sensor_fault_force``, default 10 × ``stop_force`` = 750 N: a sensor fault, never
+  contact) or older than ``sensor_timeout_s`` (20 ms; the caller passes the sample's age to :meth:`VGACC.step`
+  / :meth:`VGACC.advance`, default 0 = fresh). The sample reaches neither the filter, the stop nor the
+  admittance; the reference is held (zero velocity) until a good sample arrives, then restarts from rest.
+  A real collision cannot get there unseen: on its way up the filtered force trips the 75 N stop (which then
+  backs off whatever the readings); jumping past 750 N within one 2 ms sample would take 3.5 m/s into a
+  1e5 N/m surface. A fault that persists is held, not escalated (a robot backend watches its own stream).
+* ``ft_noise``: the stream looks like a noise burst (report only, see :class:`~.safety.SensorGuard`).
+* ``nonfinite_action``: a chunk with NaN/Inf is rejected, the current target is held.
+* ``workspace``: chunk targets outside ``workspace`` (a box, base frame) are clamped into it.
+* ``chunk_exhausted`` (only with ``chunk_timeout_s``): no new chunk arrived ``chunk_timeout_s`` after the last
+  one ended. The plan is replaced by a glide of the target to the current compliant reference (where the
+  tool is) while F_d ramps linearly to zero over ``chunk_ramp_s``; then the pose is held with F_d = 0. So the
+  feed-forward push is gone at most ``chunk_timeout_s + chunk_ramp_s`` after the last chunk ended.
+* ``protective_stop``: see above.
+
 The controller never touches a robot: the caller sends ``pos``/``quat`` (and ``twist`` as velocity feed-
 forward) to its servo (sim IK or UR servoj) and feeds back the measured wrench. No MuJoCo, no torch.
 
@@ -53,8 +73,8 @@ import numpy as np
 from lerobot_ccvla.schema import ACTION_DIM
 
 from .admittance import DAMPING_REFERENCES, Admittance
-from .rotations import _unit_quat, _vec
-from .safety import FeedForwardRamp, ProtectiveStop, ReferenceLimiter, WrenchFilter, all_finite
+from .rotations import _unit_quat, _vec, quat_to_action_rotvec
+from .safety import FeedForwardRamp, ProtectiveStop, ReferenceLimiter, SensorGuard, WrenchFilter
 from .stiffness import STIFFNESS_LAWS, FixedStiffness, make_stiffness_law
 from .trajectory import INTERPOLATIONS, TrajectoryLayer
 
@@ -129,6 +149,16 @@ class VGACCConfig:
     ft_leak_s: float = 0.05  # decay time constant (s) of the integral after the demand is released
     ft_drag_gain: float = 5.0  # 1/s: rate of the tangential drag compensation while pressing (0 = off)
     ft_drag_mu: float = 0.5  # the drag compensation is bounded by this × |F_d| (a friction coefficient)
+    # -- fault handling (module docstring, "Faults")
+    sensor_fault_force: float | None = None  # |F| (N) of an F/T sample that is a sensor fault; None: 10×stop
+    sensor_fault_torque: float | None = None  # |τ| (N·m) likewise; None: 10 × stop_torque (or 0.1 m × force)
+    sensor_timeout_s: float = 0.02  # an F/T sample older than this (s) is stale: hold the reference
+    sensor_noise_std: float | None = 25.0  # report an F/T noise burst above this rms per axis (N); None = off
+    workspace: tuple[tuple[float, float, float], tuple[float, float, float]] | None = (
+        None  # (min xyz, max xyz) box (m, base frame) chunk targets are clamped into; None = no box
+    )
+    chunk_timeout_s: float | None = None  # s after the last chunk ended before F_d ramps down; None = never
+    chunk_ramp_s: float = 0.5  # F_d ramps linearly to zero over this (s) once the chunks stopped coming
 
     def __post_init__(self) -> None:
         bad: list[str] = []
@@ -215,10 +245,37 @@ class VGACCConfig:
             )
         if self.stop_torque is not None:
             need(self.stop_torque > 0, f"stop_torque={self.stop_torque} must be > 0 or None")
+        for name in ("sensor_fault_force", "sensor_fault_torque", "sensor_noise_std", "chunk_timeout_s"):
+            v = getattr(self, name)
+            need(
+                v is None or (isinstance(v, int | float) and math.isfinite(v) and v > 0),
+                f"{name}={v!r} must be > 0 or None",
+            )
+        for name in ("sensor_timeout_s", "chunk_ramp_s"):
+            pos(name)
+        if self.workspace is not None:
+            try:
+                lo, hi = (tuple(float(x) for x in b) for b in self.workspace)
+                ok = len(lo) == len(hi) == 3 and all(math.isfinite(x) for x in (*lo, *hi))
+                ok = ok and all(a < b for a, b in zip(lo, hi, strict=True))
+            except (TypeError, ValueError):
+                ok = False
+            if ok:
+                self.workspace = (lo, hi)
+            else:
+                bad.append(f"workspace={self.workspace!r} must be None or (min xyz, max xyz) with min < max")
         if bad:
             raise ValueError("invalid VGACCConfig: " + "; ".join(bad))
         self.mass = tuple(float(x) for x in self.mass)
         self.inertia = tuple(float(x) for x in self.inertia)
+
+    @property
+    def sensor_fault_limits(self) -> tuple[float, float]:
+        """(|F| N, |τ| N·m) above which an F/T sample is a sensor fault (the defaults resolved)."""
+        f = 10.0 * self.stop_force if self.sensor_fault_force is None else self.sensor_fault_force
+        if self.sensor_fault_torque is not None:
+            return f, self.sensor_fault_torque
+        return f, 10.0 * (self.stop_torque if self.stop_torque is not None else 0.1 * self.stop_force)
 
     @property
     def force_tracking_active(self) -> bool:
@@ -244,7 +301,7 @@ class ControlOutput:
     stiffness (6,) N/m, N·m/rad and damping (6,) N·s/m, N·m·s/rad used this step;
     wrench_d (6,): the feed-forward F_d after the ramp (zero in position mode and while stopped);
     target_pos (3,), target_quat (4,): the un-compliant x_d from the trajectory layer;
-    protective_stop: latched stop flag; fault: why this step deviated (stop, NaN input) or None;
+    protective_stop: latched stop flag; fault: why this step deviated (module docstring, "Faults") or None;
     filtered_wrench (6,): the low-passed measured wrench the stop and the stiffness law use;
     force_integral (3,): the force-tracking terms φ n + ψ added to the admittance input (N), zero when off.
     """
@@ -318,6 +375,10 @@ class VGACC:
             None if cfg.admittance_lpf_hz is None else WrenchFilter(cfg.dt, cfg.admittance_lpf_hz)
         )
         self.stop = ProtectiveStop(cfg.stop_force, cfg.stop_torque)
+        self.guard = SensorGuard(cfg.dt, *cfg.sensor_fault_limits, cfg.sensor_timeout_s, cfg.sensor_noise_std)
+        ws = cfg.workspace
+        self._workspace = None if ws is None else (np.array(ws[0]), np.array(ws[1]))
+        self.fault_counts: dict[str, int] = {}
         self._krot = (cfg.k_rot,) * 3
         self._position = cfg.mode == "position"
         self._every = cfg.stiffness_update_every
@@ -344,6 +405,9 @@ class VGACC:
         if self.adm_filter is not None:
             self.adm_filter.reset()
         self.stop.reset()
+        self.guard.reset()
+        self.fault_counts = {}
+        self._deadline = math.inf  # chunk_timeout_s: when the chunks are overdue (inf: not armed)
         self._fault: str | None = None
         self._pending_fault: str | None = None
         self._n = 0
@@ -355,6 +419,8 @@ class VGACC:
             [*self.law.k, *self._krot] if not self._position else [self.config.k_max] * 3 + list(self._krot)
         )
         self._d_nominal = self.admittance.damping(self._k)
+        # what output() reports should the first steps hold (a bad first F/T sample); a step recomputes it
+        self.admittance.damp = list(self._d_nominal)
         self._last = (self.traj._sample(float(t)), _ZERO6, _ZERO3, list(self.wrench_filter.value), None)
         self._ready = True
 
@@ -362,8 +428,10 @@ class VGACC:
         """Execute ``actions`` (N, 13) (action convention); action i is reached at ``t_start + (i+1)·dt``.
 
         Returns False when the chunk was not taken: while the protective stop is latched (ignored), or when
-        it holds NaN/Inf (the current target is then held and a fault is reported). Wrong shapes or a bad
-        ``dt`` raise ``ValueError``.
+        it holds NaN/Inf (the current target is then held and a fault is reported; a rejected chunk does not
+        count as a new one for ``chunk_timeout_s``). With a ``workspace`` box, targets outside it are clamped
+        into it (``workspace`` fault) and the chunk is taken. Wrong shapes or a bad ``dt`` raise
+        ``ValueError``.
         """
         self._check_ready()
         if self.stop.tripped:
@@ -376,9 +444,35 @@ class VGACC:
                 f"{np.argwhere(~np.isfinite(a))[:3].tolist()} "
                 "rejected; holding the current target"
             )
+            self._count("nonfinite_action")
             return False
+        if self._workspace is not None and a.ndim == 2 and a.shape[1] == ACTION_DIM:
+            a = self._clamp_to_workspace(a)
         self.traj.set_chunk(a, t_start, dt)
+        if self.config.chunk_timeout_s is not None:
+            self._deadline = self.traj.end_time + self.config.chunk_timeout_s
         return True
+
+    def _clamp_to_workspace(self, a: np.ndarray) -> np.ndarray:
+        lo, hi = self._workspace
+        p = a[:, 0:3]
+        out = (p < lo) | (p > hi)
+        if not out.any():
+            return a
+        a = a.copy()
+        a[:, 0:3] = np.clip(p, lo, hi)
+        rows = np.flatnonzero(out.any(axis=1)).tolist()
+        moved = float(np.abs(a[:, 0:3] - p).max())
+        self._fault = self._pending_fault = (
+            f"workspace: target position(s) of chunk row(s) {rows[:5]} outside the workspace box "
+            f"min {lo.tolist()} max {hi.tolist()} m; clamped into it (by up to {moved:.3f} m)"
+        )
+        self._count("workspace")
+        return a
+
+    def _count(self, kind: str) -> None:
+        c = self.fault_counts
+        c[kind] = c.get(kind, 0) + 1
 
     # -- properties -----------------------------------------------------------------------------
     @property
@@ -402,9 +496,10 @@ class VGACC:
             raise RuntimeError("VGACC: call reset(t, pos, quat, gripper) at the measured pose first")
 
     # -- the 500 Hz step ------------------------------------------------------------------------
-    def step(self, t: float, wrench_ext) -> ControlOutput:
+    def step(self, t: float, wrench_ext, age: float = 0.0) -> ControlOutput:
         """One control step at time ``t`` (s) with the measured wrench ``wrench_ext`` (6,) (environment on
-        tool, base frame, N and N·m about the TCP). Returns the :class:`ControlOutput`.
+        tool, base frame, N and N·m about the TCP), a sample ``age`` seconds old (0 = fresh; older than
+        ``sensor_timeout_s`` = stale). Returns the :class:`ControlOutput`.
 
         Validating wrapper of :meth:`advance` + :meth:`output`; a 500 Hz loop that only needs the reference
         calls :meth:`advance` directly."""
@@ -423,23 +518,31 @@ class VGACC:
         t = float(t)
         if not math.isfinite(t):
             raise ValueError(f"t must be finite, got {t}")
-        self.advance(t, w)
+        self.advance(t, w, float(age))
         return self.output()
 
-    def advance(self, t: float, w: list[float]) -> tuple:
-        """The hot path of :meth:`step`: ``t`` a finite float (s), ``w`` 6 floats (NaN/Inf allowed: they
-        are guarded). Returns the compliant reference as plain floats ``(pos (3), quat (4), vel (3),
-        omega (3), gripper)``; :meth:`output` packs the whole step afterwards."""
+    def advance(self, t: float, w: list[float], age: float = 0.0) -> tuple:
+        """The hot path of :meth:`step`: ``t`` a finite float (s), ``w`` 6 floats (NaN/Inf and absurd values
+        allowed: they are guarded), ``age`` the sample's age (s, 0 = fresh). Returns the compliant reference
+        as plain floats ``(pos (3), quat (4), vel (3), omega (3), gripper)``; :meth:`output` packs the whole
+        step afterwards."""
         adm = self.admittance
         fault = self._pending_fault
         self._pending_fault = None
+        if t > self._deadline and not self.stop.tripped:
+            fault = self._chunks_exhausted(t)
 
-        good = all_finite(w)
+        status = self.guard.check(w, age)
+        good = status != 2  # SensorGuard.BAD
         if good:
             filt = self.wrench_filter.step(w)
+            if status:  # SensorGuard.NOISY: reported only
+                fault = self._fault = self.guard.message
+                self._count("ft_noise")
         else:
             filt = self.wrench_filter.value
-            fault = self._fault = f"nonfinite_wrench: {w}; holding the last good reference"
+            fault = self._fault = self.guard.message
+            self._count(self.guard.kind)
 
         s = self._sample(t)
         xd, qd, vd, wd = s[0:3], s[3:7], s[14:17], s[20:23]
@@ -478,6 +581,24 @@ class VGACC:
         self._n += 1
         self._last = (s, fd, fi, filt, fault)
         return adm.pos, adm.quat, adm.vel, adm.omega, s[7]
+
+    def _chunks_exhausted(self, t: float) -> str:
+        """No chunk for ``chunk_timeout_s`` after the last one ended: glide the target to the current
+        compliant reference while F_d ramps linearly to zero over ``chunk_ramp_s`` (module docstring)."""
+        cfg = self.config
+        end = self._deadline - cfg.chunk_timeout_s
+        self._deadline = math.inf
+        adm = self.admittance
+        grip = self.traj._sample(t)[7]
+        hold = np.array((*adm.pos, *quat_to_action_rotvec(adm.quat), grip, *_ZERO6))
+        self.traj.set_chunk(hold[None, :], t, cfg.chunk_ramp_s)
+        self._count("chunk_exhausted")
+        self._fault = (
+            f"chunk_exhausted: no new chunk {cfg.chunk_timeout_s:g} s after the last one ended "
+            f"(t = {end:.3f} s); holding the current pose, the feed-forward wrench ramps linearly to zero "
+            f"over {cfg.chunk_ramp_s:g} s"
+        )
+        return self._fault
 
     def _sample(self, t: float):
         """The trajectory sample at ``t``, from a block of the next ``_BLOCK`` control ticks evaluated at once

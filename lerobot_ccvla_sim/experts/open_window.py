@@ -50,7 +50,7 @@ from lerobot_ccvla_sim.experts.base import Expert
 from lerobot_ccvla_sim.session import SimSession, action_from_pose
 
 if TYPE_CHECKING:
-    from lerobot_ccvla_sim.sim_core import UR5eSim
+    from lerobot_ccvla_sim.sim_core import MujocoUR5e
 
 FINGER_HALF_Y = 0.014  # m, half thickness of the closed finger block across the fingers (tool y)
 PRESS = 0.004  # m the push target sits inside the sash's outer face
@@ -178,7 +178,7 @@ class OpenWindowExpert(Expert):
     def _dur(self, base: float) -> float:
         return base / self.speed
 
-    def _angle(self, sim: UR5eSim, assumed: float) -> float:
+    def _angle(self, sim: MujocoUR5e, assumed: float) -> float:
         """The measured window angle (rad), or ``assumed`` when blind."""
         return assumed if self.blind else self.task.window_angle(sim)
 

@@ -29,7 +29,7 @@ import numpy as np
 if TYPE_CHECKING:
     import mujoco
 
-    from lerobot_ccvla_sim.sim_core import UR5eSim
+    from lerobot_ccvla_sim.sim_core import MujocoUR5e
 
 
 @dataclass
@@ -87,21 +87,21 @@ class Task(ABC):
     def build(self, spec: mujoco.MjSpec) -> None:
         """Add the task's bodies, geoms, joints and sites to the scene before compilation."""
 
-    def bind(self, sim: UR5eSim) -> None:  # noqa: B027 - optional hook
+    def bind(self, sim: MujocoUR5e) -> None:  # noqa: B027 - optional hook
         """Resolve model ids after compilation (called once)."""
 
     @abstractmethod
-    def reset(self, sim: UR5eSim, rng: np.random.Generator) -> TaskReset:
+    def reset(self, sim: MujocoUR5e, rng: np.random.Generator) -> TaskReset:
         """Randomise the scene (object poses, marks) and return the arm's start configuration."""
 
-    def on_control_step(self, sim: UR5eSim, wrench: Sequence[float]) -> None:  # noqa: B027 - optional hook
+    def on_control_step(self, sim: MujocoUR5e, wrench: Sequence[float]) -> None:  # noqa: B027 - optional hook
         """Called after every 500 Hz physics step with the measured wrench, 6 floats (schema convention; a
         list on the session's hot path, not an array).
 
         Keep it cheap: it runs 500 times per sim second.
         """
 
-    def sync_visuals(self, sim: UR5eSim) -> None:  # noqa: B027 - optional hook
+    def sync_visuals(self, sim: MujocoUR5e) -> None:  # noqa: B027 - optional hook
         """Update visual-only state (e.g. ink alpha) right before rendering."""
 
     @abstractmethod

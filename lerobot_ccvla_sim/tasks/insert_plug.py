@@ -75,7 +75,7 @@ from lerobot_ccvla.control.rotations import action_rotvec_to_quat
 from lerobot_ccvla_sim.tasks.base import Task, TaskInfo, TaskReset, register_task
 
 if TYPE_CHECKING:
-    from lerobot_ccvla_sim.sim_core import UR5eSim
+    from lerobot_ccvla_sim.sim_core import MujocoUR5e
 
 FACE_Z = 0.08  # m, world height of the socket face
 SOCKET_CENTER_XY = (0.50, 0.13)  # m, nominal face centre (randomised ±SOCKET_XY_RANGE)
@@ -292,7 +292,7 @@ class InsertPlugTask(Task):
             )
             plug.add_site(name=f"pi_pin_{i}_tip", pos=[x, y, TIP_OFFSET], size=[0.001] * 3, group=4)
 
-    def bind(self, sim: UR5eSim) -> None:
+    def bind(self, sim: MujocoUR5e) -> None:
         m = sim.model
         gid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n)  # noqa: E731
         sid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, n)  # noqa: E731
@@ -310,7 +310,7 @@ class InsertPlugTask(Task):
         self._data = sim.data
 
     # ------------------------------------------------------------------ episode
-    def reset(self, sim: UR5eSim, rng: np.random.Generator) -> TaskReset:
+    def reset(self, sim: MujocoUR5e, rng: np.random.Generator) -> TaskReset:
         self.socket_xy = np.array(SOCKET_CENTER_XY) + rng.uniform(-SOCKET_XY_RANGE, SOCKET_XY_RANGE, 2)
         self.socket_yaw = float(rng.uniform(-SOCKET_YAW_RANGE, SOCKET_YAW_RANGE))
         m = sim.model
@@ -348,7 +348,7 @@ class InsertPlugTask(Task):
         self._max_ncon = 0
         self._max_depth = 0.0
 
-    def on_control_step(self, sim: UR5eSim, wrench: np.ndarray) -> None:
+    def on_control_step(self, sim: MujocoUR5e, wrench: np.ndarray) -> None:
         self._tick += 1
         n = sim.data.ncon
         if n > self._max_ncon:

@@ -73,7 +73,7 @@ from lerobot_ccvla.control.rotations import action_rotvec_to_quat
 from lerobot_ccvla_sim.tasks.base import Task, TaskInfo, TaskReset, register_task
 
 if TYPE_CHECKING:
-    from lerobot_ccvla_sim.sim_core import UR5eSim
+    from lerobot_ccvla_sim.sim_core import MujocoUR5e
 
 # --- nominal placement (base frame, m) and randomisation
 HINGE_XY = (0.62, -0.05)  # hinge axis position at the nominal pose
@@ -265,7 +265,7 @@ class OpenWindowTask(Task):
         sash.add_site(name="ow_handle_site", pos=[0, HANDLE_R, zb], size=[0.004] * 3)
         spec.add_exclude(bodyname1="ow_frame", bodyname2="ow_sash")
 
-    def bind(self, sim: UR5eSim) -> None:
+    def bind(self, sim: MujocoUR5e) -> None:
         m = sim.model
         jid = m.joint("ow_hinge").id
         self._qadr = int(m.jnt_qposadr[jid])
@@ -278,7 +278,7 @@ class OpenWindowTask(Task):
         self._tool_gids = sim.tool_geom_ids()
 
     # ------------------------------------------------------------------ episode
-    def reset(self, sim: UR5eSim, rng: np.random.Generator) -> TaskReset:
+    def reset(self, sim: MujocoUR5e, rng: np.random.Generator) -> TaskReset:
         jit = np.array(HINGE_JITTER)
         self.hinge_xy = np.array(HINGE_XY) + rng.uniform(-jit, jit)
         self.frame_yaw = math.radians(rng.uniform(-YAW_JITTER_DEG, YAW_JITTER_DEG))
@@ -311,7 +311,7 @@ class OpenWindowTask(Task):
         self._contact_ticks = 0
         self._handle_angle = 0.0
 
-    def on_control_step(self, sim: UR5eSim, wrench: np.ndarray) -> None:
+    def on_control_step(self, sim: MujocoUR5e, wrench: np.ndarray) -> None:
         self._tick += 1
         a = float(sim.data.qpos[self._qadr])
         self._angle_now = a
@@ -327,7 +327,7 @@ class OpenWindowTask(Task):
             if on_handle and a > self._handle_angle:
                 self._handle_angle = a
 
-    def tool_contacts(self, sim: UR5eSim) -> tuple[bool, bool]:
+    def tool_contacts(self, sim: MujocoUR5e) -> tuple[bool, bool]:
         """(touches the sash or its edge/handle/standoffs, touches the handle bar) for any tool geom, now."""
         d = sim.data
         n = d.ncon
@@ -343,7 +343,7 @@ class OpenWindowTask(Task):
         return any_sash, on_handle
 
     # ------------------------------------------------------------------ geometry helpers (base frame)
-    def window_angle(self, sim: UR5eSim) -> float:
+    def window_angle(self, sim: MujocoUR5e) -> float:
         """Current sash angle θ (rad, 0 = closed)."""
         return float(sim.data.qpos[self._qadr])
 

@@ -76,7 +76,7 @@ import numpy as np
 from lerobot_ccvla_sim.tasks.base import Task, TaskInfo, TaskReset, register_task
 
 if TYPE_CHECKING:
-    from lerobot_ccvla_sim.sim_core import UR5eSim
+    from lerobot_ccvla_sim.sim_core import MujocoUR5e
 
 BUTTON_CENTER_XY = (0.50, 0.13)  # m, base frame: nominal button axis
 BUTTON_XY_RANGE = 0.03  # m, ± uniform randomisation of the button's xy
@@ -234,7 +234,7 @@ class PushButtonTask(Task):
         spec.add_exclude(bodyname1="pb_cap", bodyname2="pb_housing")
         spec.add_exclude(bodyname1="pb_cap", bodyname2="world")
 
-    def bind(self, sim: UR5eSim) -> None:
+    def bind(self, sim: MujocoUR5e) -> None:
         m = sim.model
         self._jid = m.joint("pb_cap").id
         self._qadr = int(m.jnt_qposadr[self._jid])
@@ -261,7 +261,7 @@ class PushButtonTask(Task):
         m.qpos_spring[self._qadr] = -PRELOAD_N / k
         m.dof_invweight0[self._dadr] = self._invweight0
 
-    def set_mechanism(self, sim: UR5eSim, mechanism: ButtonMechanism) -> None:
+    def set_mechanism(self, sim: MujocoUR5e, mechanism: ButtonMechanism) -> None:
         """Install ``mechanism`` (unlatched) in the compiled model; :meth:`reset` calls it every episode."""
         self.mechanism = mechanism
         self.latched = False
@@ -274,7 +274,7 @@ class PushButtonTask(Task):
         m.qpos_spring[self._qadr] = HOLD_DEPTH - LATCHED_PRELOAD_N / LATCHED_K
 
     # ------------------------------------------------------------------ episode
-    def reset(self, sim: UR5eSim, rng: np.random.Generator) -> TaskReset:
+    def reset(self, sim: MujocoUR5e, rng: np.random.Generator) -> TaskReset:
         """Unlatch (range + spring), move the button by ±3 cm, pick the arm's start pose and gripper width;
         under ``physics_variation="hidden"`` then draw the mechanism (see the module docstring)."""
         m = sim.model
@@ -323,7 +323,7 @@ class PushButtonTask(Task):
         self.housing_contact = False
         self._last_tcp_z = float("nan")
 
-    def button_contact_force(self, sim: UR5eSim) -> float:
+    def button_contact_force(self, sim: MujocoUR5e) -> float:
         """Ground-truth normal force of the tool on the cap (N, ≥ 0); also flags tool–housing contacts."""
         d = sim.data
         ncon = d.ncon
@@ -342,7 +342,7 @@ class PushButtonTask(Task):
                 self.housing_contact = True
         return total
 
-    def on_control_step(self, sim: UR5eSim, wrench: np.ndarray) -> None:
+    def on_control_step(self, sim: MujocoUR5e, wrench: np.ndarray) -> None:
         depth = float(sim.data.qpos[self._qadr])
         if depth > self.press_depth_max:
             self.press_depth_max = depth
@@ -357,7 +357,7 @@ class PushButtonTask(Task):
         self._last_tcp_z = float(sim.data.site_xpos[self._tcp_sid][2])
 
     # ------------------------------------------------------------------ outcome
-    def cap_depth(self, sim: UR5eSim) -> float:
+    def cap_depth(self, sim: MujocoUR5e) -> float:
         """Current press depth of the cap (m, 0 = rest, ``TRAVEL`` = hard stop)."""
         return float(sim.data.qpos[self._qadr])
 

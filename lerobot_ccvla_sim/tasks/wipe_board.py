@@ -41,7 +41,7 @@ import numpy as np
 from lerobot_ccvla_sim.tasks.base import Task, TaskInfo, TaskReset, register_task
 
 if TYPE_CHECKING:
-    from lerobot_ccvla_sim.sim_core import UR5eSim
+    from lerobot_ccvla_sim.sim_core import MujocoUR5e
 
 DESIRED_FORCE_N = 40.0
 BOARD_CENTER_XY = (0.50, 0.13)  # m, base frame
@@ -199,7 +199,7 @@ class WipeBoardTask(Task):
             objname="wb_pad_touch",
         )
 
-    def bind(self, sim: UR5eSim) -> None:
+    def bind(self, sim: MujocoUR5e) -> None:
         m = sim.model
         self._pad_gid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "wb_eraser_pad")
         self._board_gid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "wb_board")
@@ -230,7 +230,7 @@ class WipeBoardTask(Task):
         self.contact_softness = 1.0
 
     # ------------------------------------------------------------------ episode
-    def reset(self, sim: UR5eSim, rng: np.random.Generator) -> TaskReset:
+    def reset(self, sim: MujocoUR5e, rng: np.random.Generator) -> TaskReset:
         self.ink[:] = rng.uniform(0.7, 1.0, size=self.ink.shape)
         self.ink_center = np.array(BOARD_CENTER_XY) + rng.uniform([-0.03, -0.02], [0.03, 0.02])
         self._cells_world = self._cells_local + self.ink_center
@@ -269,12 +269,12 @@ class WipeBoardTask(Task):
         self._contact_since = None
         self._established = False
 
-    def pad_normal_force(self, sim: UR5eSim) -> float:
+    def pad_normal_force(self, sim: MujocoUR5e) -> float:
         """Ground-truth normal force on the eraser pad (N, >= 0), from the pad's touch sensor (the board is
         the only geom the pad can touch). Same value as :meth:`pad_normal_force_contacts`."""
         return float(self._sensordata[self._touch_adr])
 
-    def pad_normal_force_contacts(self, sim: UR5eSim) -> float:
+    def pad_normal_force_contacts(self, sim: MujocoUR5e) -> float:
         """Ground-truth normal force between pad and board (N, >= 0), summed over the contact list."""
         d, m = sim.data, sim.model
         total = 0.0
@@ -288,7 +288,7 @@ class WipeBoardTask(Task):
                 total += self._cforce[0]
         return total
 
-    def on_control_step(self, sim: UR5eSim, wrench: np.ndarray) -> None:
+    def on_control_step(self, sim: MujocoUR5e, wrench: np.ndarray) -> None:
         self._tick += 1
         fn = self.pad_normal_force(sim)
         if fn > CONTACT_N:
@@ -328,7 +328,7 @@ class WipeBoardTask(Task):
             np.subtract(ink, WEAR_K * pressure * slip, out=ink, where=under)
             np.maximum(ink, 0.0, out=ink, where=under)
 
-    def sync_visuals(self, sim: UR5eSim) -> None:
+    def sync_visuals(self, sim: MujocoUR5e) -> None:
         gx, gy = INK_GRID[0] // VIS_BLOCK, INK_GRID[1] // VIS_BLOCK
         blocks = self.ink.reshape(gx, VIS_BLOCK, gy, VIS_BLOCK).mean(axis=(1, 3))
         sim.model.geom_rgba[self._ink_gids, 3] = np.clip(blocks.reshape(-1), 0.0, 1.0)

@@ -53,6 +53,7 @@ from lerobot.policies.pi0.modeling_pi0 import PI0Policy, PI0Pytorch
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.policies.rtc.modeling_rtc import RTCProcessor
 from lerobot.utils.constants import ACTION, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS, OBS_STATE
+from safetensors import SafetensorError
 from safetensors.torch import load_file
 from torch import Tensor, nn
 
@@ -408,7 +409,14 @@ class CCVLAPolicy(PI0Policy):
             allow_partial: if False (loading a ccvla checkpoint), any missing, unexpected or
                 mismatched key raises.
         """
-        raw = load_file(str(self._resolve_weights(source, **hub_kwargs)))
+        file = self._resolve_weights(source, **hub_kwargs)
+        try:
+            raw = load_file(str(file))
+        except (SafetensorError, OSError) as e:
+            raise OSError(
+                f"{file} is not a readable safetensors file ({e}): the checkpoint is truncated or corrupt "
+                "(an interrupted save, copy or download?). Save or copy it again, or use another checkpoint"
+            ) from e
         with _quiet_root_records_from(PI0Policy._fix_pytorch_state_dict_keys.__name__):
             fixed = self._fix_pytorch_state_dict_keys(raw, self.config)  # warns about every patch embedding
         incoming = {k if k.startswith("model.") else f"model.{k}": v for k, v in fixed.items()}
