@@ -42,6 +42,15 @@ Protective stop (75 N filtered): logged once per episode with the controller's r
 pose, observations stay valid, the stop clears at the next scene reset. Other faults (F/T sensor faults, a
 NaN action, a target outside the workspace box; see :mod:`lerobot_ccvla_sim.session`) are logged once per
 class and scene with their reason (:attr:`CCVLAUR5eSim.fault`); the observation never carries NaN/Inf.
+Recording faults (lerobot-record only). Before lerobot-record creates or resumes the dataset, the robot's
+constructor checks ``--dataset.root`` (:mod:`lerobot_ccvla_sim.record_context`): a root that cannot be
+created or written, less free disk space than the requested episodes need, and ``--resume=true`` on a
+dataset left unfinished by a killed lerobot-record (
+lerobot 0.6.1 writes the episode index and the parquet footers only when recording ends, so after SIGKILL
+the killed session's episodes are lost and a resume would silently write a dataset that no longer loads)
+each raise one error that names the path and the fix. During recording, SIGTERM and SIGHUP stop
+lerobot-record through its own quit flags (finished episodes are saved, an unfinished one is discarded, the
+dataset is finalized and it exits 0) instead of killing it without saving anything.
 ``--display_data=true`` also logs,
 besides lerobot's own state/action scalars and images, ``ccvla/force/{measured,desired,operator}_f{x,y,z}``,
 ``ccvla/stiffness/k{x,y,z}`` and ``ccvla/protective_stop`` to Rerun (headless: ``rerun --serve-grpc`` and
@@ -51,7 +60,8 @@ besides lerobot's own state/action scalars and images, ``ccvla/force/{measured,d
 from __future__ import annotations
 
 import logging
-import sys
+import signal
+import threading
 import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -62,6 +72,7 @@ from lerobot.robots.robot import Robot
 
 from lerobot_ccvla import schema
 from lerobot_ccvla.control.vgacc import CONTROLLER_MODES
+from lerobot_ccvla_sim.record_context import _record_call_locals, _record_loop_locals, preflight_recording
 
 if TYPE_CHECKING:
     from lerobot_ccvla.control import VGACC, VGACCConfig
@@ -145,21 +156,6 @@ class SimCamera:
     fps: int
 
 
-def _record_loop_locals(max_depth: int = 6) -> dict[str, Any] | None:
-    """The locals of lerobot-record's ``record_loop`` if it is on the call stack (see the module
-    docstring)."""
-    f = sys._getframe(2)
-    for _ in range(max_depth):
-        if f is None:
-            return None
-        code = f.f_code
-        names = code.co_varnames
-        if code.co_name == "record_loop" and "control_time_s" in names and "dataset" in names:
-            return f.f_locals
-        f = f.f_back
-    return None
-
-
 class CCVLAUR5eSim(Robot):
     """The lerobot ``Robot`` over :class:`SimSession`; see the module docstring."""
 
@@ -190,6 +186,11 @@ class CCVLAUR5eSim(Robot):
         )  # K_adm (x − x_h): contact force the operator's spring asks for (N)
         self._shared_cfg: VGACCConfig | None = None
         self._shared_ctrl: VGACC | None = None
+        self._old_handlers: dict[int, Any] = {}
+        self._terminating = False
+        record = _record_call_locals()
+        if record is not None:  # lerobot-record: before it creates or resumes the dataset
+            preflight_recording(record["cfg"], config)
 
     # ------------------------------------------------------------------ features
     @property
@@ -240,12 +241,47 @@ class CCVLAUR5eSim(Robot):
         if c.channel in _ROBOTS:
             logger.warning("ccvla_ur5e_sim: channel %r had a robot; the new one replaces it", c.channel)
         _ROBOTS[c.channel] = self
+        if _record_call_locals() is not None and threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGTERM, signal.SIGHUP):  # only where the process would die without cleanup
+                if signal.getsignal(sig) is signal.SIG_DFL:
+                    self._old_handlers[sig] = signal.signal(sig, self._stop_like_ctrl_c)
+
+    def _stop_like_ctrl_c(self, signum: int, frame: Any) -> None:
+        """SIGTERM/SIGHUP under lerobot-record: stop it through its own key flags (``events``), so that it
+        saves the finished episodes and finalizes the dataset: mid-episode the unfinished episode is
+        discarded (as on Ctrl-C), in the reset phase or while saving the last episode is kept. Later
+        signals are ignored while it saves; with no record loop on the stack, KeyboardInterrupt."""
+        name = signal.Signals(signum).name
+        if self._terminating:
+            logger.warning("ccvla_ur5e_sim: %s ignored: lerobot-record is saving (SIGKILL forces)", name)
+            return
+        self._terminating = True
+        f, loop = frame, None
+        while f is not None and loop is None:
+            if f.f_code.co_name == "record_loop" and "events" in f.f_code.co_varnames:
+                loop = f.f_locals
+            f = f.f_back
+        events = None if loop is None else loop.get("events")
+        in_episode = loop is not None and loop.get("dataset") is not None
+        logger.warning(
+            "ccvla_ur5e_sim: %s: stopping lerobot-record (finished episodes are saved%s)",
+            name,
+            ", the unfinished one is discarded" if in_episode else "",
+        )
+        if not isinstance(events, dict):
+            raise KeyboardInterrupt(name)
+        events.update(stop_recording=True, exit_early=True, rerecord_episode=in_episode)
 
     def disconnect(self) -> None:
         if not self.is_connected:
             raise RuntimeError(f"{self} is not connected")
         if _ROBOTS.get(self.config.channel) is self:
             del _ROBOTS[self.config.channel]
+        if threading.current_thread() is threading.main_thread():
+            for sig, old in self._old_handlers.items():
+                if signal.getsignal(sig) == self._stop_like_ctrl_c:
+                    signal.signal(sig, old)
+        self._old_handlers = {}
         self.session.close()
         self.session = None
 

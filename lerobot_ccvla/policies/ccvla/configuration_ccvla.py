@@ -40,6 +40,29 @@ VARIANTS: dict[str, tuple[bool, bool, bool, bool]] = {
 STAGE2_TRAINABLE = ("expert", "new", "all")  # what stage II trains (see CCVLAConfig.stage2_trainable)
 
 
+def state_names_error(names: list[str], missing: list[str], history_len: int) -> str:
+    """The one error for a dataset whose ``observation.state`` names lack CC-VLA's (``schema.state_names``):
+    what is missing, the expected names and how to fix the dataset."""
+
+    def show(items: list[str], k: int = 8) -> str:
+        return ", ".join(items[:k]) + (f" … (+{len(items) - k} more)" if len(items) > k else "")
+
+    last = history_len - 1
+    return (
+        f"ccvla cannot use this dataset: its observation.state lacks {len(missing)} of the "
+        f"{schema.PROPRIO_DIM + 6 * history_len} names CC-VLA splits the state by (missing: {show(missing)}; "
+        f"the dataset has {len(names)} names: {show(names, 6) or 'none'}). Expected (any order, "
+        f"lerobot_ccvla.schema.state_names({history_len})): {', '.join(schema.PROPRIO_NAMES)}, then the "
+        f"wrench history wrench_history.<k>.{{{','.join(schema.AXES)}}} for k = 0 (oldest) … {last}, i.e. "
+        f"wrench_history.0.fx … wrench_history.{last}.tz. Fix: record the dataset with this plugin "
+        "(lerobot-record --robot.type=ccvla_ur5e_sim --teleop.type=ccvla_shared_teleop, or "
+        "ccvla-generate-demos), or, if the state already holds these quantities in the schema's units and "
+        "frames (lerobot_ccvla.schema), rename its entries: edit features['observation.state']['names'] "
+        "in <dataset root>/meta/info.json. A dataset with another history length needs "
+        "--policy.history_len=<its h>."
+    )
+
+
 @PreTrainedConfig.register_subclass("ccvla")
 @dataclass
 class CCVLAConfig(PI0Config):
@@ -223,14 +246,23 @@ class CCVLAConfig(PI0Config):
 
     # ---- dataset metadata -------------------------------------------------------------------------
     def check_state_names(self, names: list[str]) -> None:
-        """Raise ``ValueError`` unless ``names`` hold the 13 proprio and the ``history_len`` history names."""
-        found_h = schema.history_len_from_names(names)
-        if found_h != self.history_len:
+        """Raise ``ValueError`` unless ``names`` hold the 13 proprio and the ``history_len`` history names.
+
+        A complete history of another length names the ``--policy.history_len`` to pass; any missing name
+        (e.g. a dataset recorded without the wrench) gives one error that lists the expected names and the
+        fix."""
+        names = [str(n) for n in names]
+        hist = [n for n in names if n.startswith("wrench_history.")]
+        found_h = len(hist) // 6
+        if hist and not len(hist) % 6 and found_h != self.history_len:
             raise ValueError(
                 f"the dataset's observation.state holds a wrench history of h={found_h}, but "
                 f"history_len={self.history_len}: pass --policy.history_len={found_h}"
             )
-        schema.state_indices(names, self.history_len)
+        have = set(names)
+        missing = [n for n in schema.state_names(self.history_len) if n not in have]
+        if missing:
+            raise ValueError(state_names_error(names, missing, self.history_len))
 
     def rate_contract(self) -> dict[str, Any]:
         """The rates this policy was trained at (None where the dataset did not record them)."""

@@ -349,6 +349,9 @@ class CCVLAPolicy(PI0Policy):
         config.validate_features()
         meta = kwargs.get("dataset_meta")  # lerobot's make_policy passes the training dataset's metadata
         if meta is not None:
+            features = getattr(meta, "features", None)
+            if config.state_feature_names is None and isinstance(features, dict):
+                config.set_dataset_feature_metadata(features)  # make_policy does it first; direct callers too
             root = getattr(meta, "root", None)
             config.set_dataset_rates(
                 getattr(meta, "fps", None), schema.read_rate_contract(root) if root is not None else None
