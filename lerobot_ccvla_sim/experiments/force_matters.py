@@ -22,8 +22,8 @@ step is skipped, an interrupted one restarts from nothing):
    ≥ 1000 so no evaluation scene was a demonstration; hidden physics on), with its metrics JSONL;
 4. the table of :mod:`.results` over what is finished.
 
-The CPU recipe (tiny preset; learning rate, chunk and replanning settings) is the module's defaults, chosen by
-the experiments in the README's Results section.
+The CPU recipe (tiny preset; learning rate, chunk, replanning and history settings) is the module's defaults:
+recipe A of the README's Results section, the better of the two measured there.
 """
 
 from __future__ import annotations
@@ -69,14 +69,14 @@ class Recipe:
     lr: float = 1e-3
     decay_lr: float = 1e-4
     warmup_steps: int = 200
-    chunk_size: int = 10
-    n_action_steps: int = 2
+    chunk_size: int = 20
+    n_action_steps: int = 5
     batch_size: int = 8
-    stage1_steps: int = 3000
+    stage1_steps: int = 2000
     stage2_steps: int = 1000
     num_workers: int = 1
-    history_len: int = 20  # wrench-history entries (dataset, policy, env)
-    history_period_s: float = 0.02  # one history block mean (s): 20 × 20 ms = the last 0.4 s
+    history_len: int = 10  # wrench-history entries (dataset, policy, env)
+    history_period_s: float = 0.1  # one history block mean (s): 10 × 0.1 s = the last second
 
 
 def _exe(name: str) -> str:
@@ -239,6 +239,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--decay-lr", type=float, default=d.decay_lr, help="final learning rate")
     ap.add_argument("--chunk-size", type=int, default=d.chunk_size, help="actions predicted per inference")
     ap.add_argument("--n-action-steps", type=int, default=d.n_action_steps, help="actions run per inference")
+    ap.add_argument("--history-len", type=int, default=d.history_len, help="wrench-history entries")
+    ap.add_argument(
+        "--history-period-s", type=float, default=d.history_period_s, help="one history block mean (s)"
+    )
     ap.add_argument("--dry-run", action="store_true", help="print the plan and exit")
     ap.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     args = ap.parse_args(argv)
@@ -251,6 +255,8 @@ def main(argv: list[str] | None = None) -> int:
         n_action_steps=args.n_action_steps,
         stage1_steps=args.stage1_steps,
         stage2_steps=args.stage2_steps,
+        history_len=args.history_len,
+        history_period_s=args.history_period_s,
     )
     work = args.work_dir.resolve()
     steps = build_plan(work, args.families, args.methods, recipe, args.episodes, args.seed, args.conditions)
