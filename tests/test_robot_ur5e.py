@@ -8,6 +8,7 @@ needed. The loop-period p99 is printed, not asserted.
 
 from __future__ import annotations
 
+import gc
 import importlib.util
 import logging
 import math
@@ -30,6 +31,7 @@ TCP_OFFSET = [0.0, 0.0, 0.19, 0.0, 0.0, -math.pi / 2]  # the sim tool's axes on 
 
 @pytest.fixture(scope="module")
 def box():
+    gc.collect()  # start from a collected heap: fewer long collections while the 500 Hz threads run
     b = StandInUR("wb_base", seed=0)
     yield b
     b.close()
@@ -37,6 +39,10 @@ def box():
 
 def _config(box: StandInUR, **kw) -> CCVLAUR5eConfig:
     base = dict(ip="127.0.0.1", rtde_port=box.port, payload_kg=1.2, payload_cog=[0.0, 0.0, 0.06])
+    # ur_rtde's controller-side watchdog at 2 Hz, not the robot's 10 Hz default: late in a full test session
+    # this process's threads stall for > 100 ms at times (a large heap's garbage collections), which tripped
+    # the stand-in's watchdog and stopped its script mid-test; a controller PC running only the robot does not
+    base["rtde_watchdog_hz"] = 2.0
     base["tcp_offset"] = TCP_OFFSET
     base.update(kw)
     return CCVLAUR5eConfig(**base)
