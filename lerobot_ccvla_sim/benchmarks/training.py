@@ -22,7 +22,6 @@ import os
 import re
 import statistics
 import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
@@ -46,9 +45,10 @@ def train_cmd(
     root: Path, out_dir: Path, steps: int, log_freq: int, num_workers: int, chunk: int
 ) -> list[str]:
     """The README's tiny stage-I ``lerobot-train`` command with the benchmark's knobs."""
-    exe = Path(sys.executable).with_name("lerobot-train")
+    from lerobot_ccvla_sim.experiments.pipeline import console_script
+
     return [
-        str(exe) if exe.exists() else "lerobot-train",
+        console_script("lerobot-train"),
         "--policy.type=ccvla",
         "--policy.model_size=tiny",
         "--policy.stage=1",

@@ -34,7 +34,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from lerobot_ccvla_sim.experiments.pipeline import Step, StepFailed, describe, run_steps
+from lerobot_ccvla_sim.experiments.pipeline import Step, StepFailed, console_script, describe, run_steps
 from lerobot_ccvla_sim.experiments.results import discover, format_table
 
 
@@ -79,18 +79,12 @@ class Recipe:
     history_period_s: float = 0.1  # one history block mean (s): 10 × 0.1 s = the last second
 
 
-def _exe(name: str) -> str:
-    """A console script of this interpreter's environment (falls back to PATH)."""
-    path = Path(sys.executable).with_name(name)
-    return str(path) if path.exists() else name
-
-
 def demo_step(work: Path, fam_id: str, fam: Family, r: Recipe) -> Step:
     root = work / "data" / fam_id
     return Step(
         name=f"demos/{fam_id}",
         cmd=[
-            _exe("ccvla-generate-demos"),
+            console_script("ccvla-generate-demos"),
             f"--task={fam.demo_task}",
             f"--num-episodes={fam.demos}",
             f"--root={root}",
@@ -112,7 +106,7 @@ def train_step(
 ) -> Step:
     out = work / "train" / fam_id / name
     cmd = [
-        _exe("lerobot-train"),
+        console_script("lerobot-train"),
         "--policy.type=ccvla",
         f"--policy.model_size={r.model_size}",
         f"--policy.variant={variant}",
@@ -155,7 +149,7 @@ def eval_step(
     return Step(
         name=f"eval/{method}/{condition}",
         cmd=[
-            _exe("lerobot-eval"),
+            console_script("lerobot-eval"),
             f"--policy.path={policy}",
             "--policy.device=cpu",
             "--env.type=ccvla_sim",
@@ -263,7 +257,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.dry_run:
         print(describe(steps))
         return 0
-    if shutil.which(_exe("lerobot-train")) is None and not Path(_exe("lerobot-train")).exists():
+    if shutil.which(console_script("lerobot-train")) is None:
         print("lerobot-train is not on PATH: activate the project's virtualenv", file=sys.stderr)
         return 2
     try:

@@ -17,6 +17,7 @@ import os
 import shlex
 import shutil
 import subprocess
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +25,13 @@ from pathlib import Path
 from tqdm import tqdm
 
 DONE_MARKER = ".ccvla_step_done.json"
+
+
+def console_script(name: str) -> str:
+    """The path of console script ``name`` in this interpreter's environment (``name`` itself, for a PATH
+    lookup, when the environment has none)."""
+    path = Path(sys.executable).with_name(name)
+    return str(path) if path.exists() else name
 
 
 class StepFailed(RuntimeError):
