@@ -93,7 +93,7 @@ def write_dataset(
     for _ in range(n_episodes):
         for frame in _episode(rng, n_frames, history_len, image_size):
             ds.add_frame(frame)
-        ds.save_episode()
+        ds.save_episode(parallel_encoding=False)  # no process pool forked from a torch-threaded process
     ds.finalize()
     return Path(root)
 

@@ -112,3 +112,38 @@ def test_force_matters_refuses_demo_seeds_for_evaluation(tmp_path, capsys):
     with pytest.raises(SystemExit):
         force_matters.main(["--work-dir", str(tmp_path), "--seed", "10", "--dry-run"])
     assert "overlaps the demonstration seeds" in capsys.readouterr().err
+
+
+def test_routing_ablation_pairs_each_frame_under_both_instructions_and_scores_routing(tmp_path):
+    import torch
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from policy_data import tiny_policy, write_dataset
+
+    from lerobot_ccvla import schema
+    from lerobot_ccvla_sim.experiments import routing_ablation as ra
+
+    src = write_dataset(tmp_path / "src", n_episodes=3, n_frames=6, image_size=32)
+    n = ra.build_instruction_dataset(src, tmp_path / "val", range(1, 3), "local/val")
+    ds = LeRobotDataset("local/val", root=tmp_path / "val", video_backend="pyav")
+    srcds = LeRobotDataset("local/src", root=src, video_backend="pyav")
+    assert n == 2 * 2 * 6 and ds.meta.total_episodes == 4 and ds.meta.total_frames == n
+    z = schema.POSE_NAMES.index("tcp.z")
+    for pair in (0, 1):
+        own, hover, orig = ds[pair * 12 + 2], ds[pair * 12 + 6 + 2], srcds[(pair + 1) * 6 + 2]
+        assert own["task"] == orig["task"] and hover["task"] == ra.HOVER_TASK
+        for key in (schema.STATE_KEY, "observation.images.front"):  # the same observation under both
+            torch.testing.assert_close(own[key], hover[key], atol=2 / 255, rtol=0)
+        torch.testing.assert_close(own[schema.ACTION_KEY], orig[schema.ACTION_KEY])
+        want = hover[schema.STATE_KEY][schema.POSE_SLICE].clone()
+        want[z] += ra.HOVER_LIFT_M
+        torch.testing.assert_close(hover[schema.ACTION_KEY][schema.POSE_SLICE], want)
+        assert hover[schema.ACTION_KEY][schema.WRENCH_SLICE].abs().max() == 0
+
+    policy, pre, post = tiny_policy(10, image_size=16, chunk=4, stage=2)
+    ckpt = tmp_path / "ckpt"
+    for part in (policy, pre, post):
+        part.save_pretrained(ckpt)
+    s = ra.score(ckpt, tmp_path / "val", tmp_path / "score.json", batch_size=4)
+    assert set(s["loss"]) == {orig["task"], ra.HOVER_TASK} and s["n_frames"][ra.HOVER_TASK] == 12
+    assert 0.0 <= s["topk_differs_between_instructions"] <= 1.0
+    assert (tmp_path / "score.json").exists()

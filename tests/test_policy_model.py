@@ -411,6 +411,29 @@ def test_router_sees_the_vlm_fused_output_not_the_input_embeddings(data):
     assert m.action_out_proj.router_context is None  # cleared after the call
 
 
+def test_router_input_ablation_routes_on_the_pooled_input_embeddings(data):
+    """``moe_router_input=prefix_embeddings`` (the routing ablation) sees the VLM's input, not its output."""
+    from lerobot.policies.pi0.modeling_pi0 import PI0Pytorch
+
+    policy, pre, _ = tiny_policy(H, chunk=T, stage=2, moe_router_input="prefix_embeddings")
+    m = policy.model
+    batch = pre(raw_batch(data, range(2)))
+    noise = torch.randn(2, T, policy.config.max_action_dim)
+    ctx = _routing_contexts(policy, lambda: policy.predict_action_chunk(batch, noise=noise))[0]
+    images, img_masks = policy._preprocess_images(batch)
+    tokens, masks = batch["observation.language.tokens"], batch["observation.language.attention_mask"]
+    with torch.no_grad():
+        embs, pad, _ = PI0Pytorch.embed_prefix(m, images, img_masks, tokens, masks)
+        mask = pad.float()[..., None]
+        raw = m.router_vl_norm((embs.float() * mask).sum(1) / mask.sum(1))
+    torch.testing.assert_close(ctx[:, : raw.shape[-1]], raw, rtol=1e-4, atol=1e-5)
+    policy.train()
+    train_ctx = _routing_contexts(policy, lambda: policy.forward(batch))[0]
+    torch.testing.assert_close(train_ctx[:, : raw.shape[-1]].detach(), raw, rtol=1e-4, atol=1e-4)
+    with pytest.raises(ValueError, match=r"moe_router_input must be one of \('vlm_output', 'prefix_emb"):
+        tiny_policy(H, chunk=T, stage=2, moe_router_input="pixels")
+
+
 def test_stage2_freezes_the_vlm_by_default_and_the_stage1_network_on_request(data):
     default, _, _ = tiny_policy(H, chunk=T, stage=2)
     trainable = {n for n, p in default.named_parameters() if p.requires_grad}

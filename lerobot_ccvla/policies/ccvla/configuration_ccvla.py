@@ -38,6 +38,9 @@ VARIANTS: dict[str, tuple[bool, bool, bool, bool]] = {
 
 
 STAGE2_TRAINABLE = ("expert", "new", "all")  # what stage II trains (see CCVLAConfig.stage2_trainable)
+# what the MoE router sees besides the force tokens: the pooled VLM output (the paper's fused feature) or, as
+# an ablation, the pooled prefix input embeddings (image + language tokens before the VLM)
+ROUTER_INPUTS = ("vlm_output", "prefix_embeddings")
 
 
 def state_names_error(names: list[str], missing: list[str], history_len: int) -> str:
@@ -105,6 +108,8 @@ class CCVLAConfig(PI0Config):
     moe_top_k: int = 2
     # Hidden width of each expert (None = the action-expert width).
     moe_hidden_dim: int | None = None
+    # Router input besides the force tokens: vlm_output (pooled fused VLM output) | prefix_embeddings.
+    moe_router_input: str = "vlm_output"
     # Weight of the MoE load-balancing loss in the training loss.
     moe_balance_loss_weight: float = 0.01
     # Weight of the MoE router z-loss in the training loss.
@@ -176,6 +181,10 @@ class CCVLAConfig(PI0Config):
         if self.stage2_trainable not in STAGE2_TRAINABLE:
             raise ValueError(
                 f"stage2_trainable must be one of {STAGE2_TRAINABLE}, got {self.stage2_trainable!r}"
+            )
+        if self.moe_router_input not in ROUTER_INPUTS:
+            raise ValueError(
+                f"moe_router_input must be one of {ROUTER_INPUTS}, got {self.moe_router_input!r}"
             )
         if len(self.image_resolution) != 2 or self.image_resolution[0] != self.image_resolution[1]:
             raise ValueError(f"image_resolution must be square (H, W), got {self.image_resolution}")

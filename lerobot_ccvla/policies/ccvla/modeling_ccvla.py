@@ -256,6 +256,8 @@ class CCVLAPytorch(PI0Pytorch):
         embs, pad_masks, att_masks = super().embed_prefix(images, img_masks, lang_tokens, lang_masks)
         if self.force_enabled:
             self._prefix_pad_masks = pad_masks
+            if self.config.moe_router_input == "prefix_embeddings" and self._force_feature is not None:
+                self._fused_prefix = embs  # ablation: route on the VLM's input instead of its output
         return embs, pad_masks, att_masks
 
     def pooled_prefix_output(self, prefix_out: Tensor) -> Tensor:
@@ -271,7 +273,8 @@ class CCVLAPytorch(PI0Pytorch):
         context of the chunk's prefix pass. Outside :meth:`force_context` (e.g. a gradient-checkpoint
         recomputation during backward) it does nothing.
         """
-        if self._force_feature is not None:  # only a reference: no autograd op inside a checkpointed region
+        if self._force_feature is not None and self.config.moe_router_input == "vlm_output":
+            # only a reference: no autograd op inside a checkpointed region
             self._fused_prefix = output[0] if isinstance(output, tuple) else output
 
     def _ensure_router_context(self) -> None:
