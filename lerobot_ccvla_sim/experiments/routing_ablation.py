@@ -159,7 +159,7 @@ def score(checkpoint: Path, data_root: Path, out_json: Path, batch_size: int = 1
 def plan(args: argparse.Namespace) -> list[Step]:
     """The steps of the ablation (see the module docstring)."""
     w = Path(args.work_dir)
-    py = [sys.executable, "-m", __name__]
+    py = [sys.executable, "-m", "lerobot_ccvla_sim.experiments.routing_ablation"]
     train_root, val_root = w / "data" / "train", w / "data" / "val"
     n_tr, n_val = args.train_episodes, args.val_episodes
     common = [
