@@ -34,12 +34,13 @@ Headless / CI, the scripted expert is the operator::
 
 Keyboard (``pip install pynput``; needs a desktop session): add ``--teleop.backend=keyboard
 --display_data=true`` and watch the wrist camera and the ``ccvla/force/*`` plots in Rerun. Hold ``w/s`` (±x
-of the robot base frame), ``a/d`` (±y), ``r/f`` (up/down); ``u/o``, ``i/k``, ``j/l``
+of the robot base frame), ``a/d`` (±y), ``t/g`` (up/down); ``u/o``, ``i/k``, ``j/l``
 roll/pitch/yaw; ``c`` closes and ``v`` opens the gripper; hold ``shift`` for 25 % speed. To wipe with 40 N:
-move above the marks, lower with ``f`` until contact shows in ``measured_fz``, keep ``f`` down until the
+move above the marks, lower with ``g`` until contact shows in ``measured_fz``, keep ``g`` down until the
 force reads ≈ 40 N (≈ 4 cm of "virtual penetration" at K_adm = 1000), then slide with ``w/s``; release
-``f``/press ``r`` to lift. lerobot's own keys still work: → ends the episode early, ← re-records it, Esc
-stops (use ``--robot.episode_signal=auto``, the default, so the robot follows them).
+``g``/press ``t`` to lift. lerobot's own keys still work: → (or ``n``) ends the episode early, ← (``r``)
+re-records it, Esc (``q``) stops (use ``--robot.episode_signal=auto``, the default, so the robot follows
+them).
 
 3D mouse (``pip install pyspacemouse``, plus ``libhidapi`` and hidraw read access on Linux):
 ``--teleop.backend=spacemouse``. Push/pull/twist the cap: translation moves the TCP at up to

@@ -7,9 +7,9 @@ backend is selected; a missing package or device raises :class:`BackendUnavailab
 plug in.
 
 * ``keyboard`` — ``pynput`` (needs a desktop session / X display). Keys (held = move at full speed):
-  ``w/s`` +x/−x, ``a/d`` +y/−y, ``r/f`` up/down (z), ``u/o`` roll ±, ``i/k`` pitch ±, ``j/l`` yaw ±,
-  ``c`` close the gripper, ``v`` open it, ``shift`` held = 25 % speed for fine contact work. The arrow keys
-  and Esc stay lerobot-record's own (next episode, re-record, stop).
+  ``w/s`` +x/−x, ``a/d`` +y/−y, ``t/g`` up/down (z), ``u/o`` roll ±, ``i/k`` pitch ±, ``j/l`` yaw ±,
+  ``c`` close the gripper, ``v`` open it, ``shift`` held = 25 % speed for fine contact work. The arrow keys,
+  Esc and the letters ``n``/``r``/``q`` stay lerobot-record's own (next episode, re-record, stop).
 * ``gamepad`` — ``pygame`` joystick 0 (Xbox/PS layout): left stick x/y, right stick vertical z, right stick
   horizontal yaw, LB/RB roll ∓/±, A close, B open.
 * ``spacemouse`` — ``pyspacemouse`` (3Dconnexion SpaceMouse; on Linux it needs ``libhidapi`` and read access
@@ -101,8 +101,8 @@ class KeyboardBackend(InputBackend):
         "s": (0, -1),
         "a": (1, 1),
         "d": (1, -1),
-        "r": (2, 1),
-        "f": (2, -1),
+        "t": (2, 1),
+        "g": (2, -1),
         "u": (3, 1),
         "o": (3, -1),
         "i": (4, 1),

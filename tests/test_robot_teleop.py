@@ -3,8 +3,8 @@ the shared-teleop tick, episode phases, protective stop and the optional device 
 
 from __future__ import annotations
 
-import importlib.util
 import logging
+import sys
 
 import numpy as np
 import pytest
@@ -76,8 +76,8 @@ def test_teleop_config_validation_and_missing_robot(tmp_path, monkeypatch):
     "backend, package", [("keyboard", "pynput"), ("gamepad", "pygame"), ("spacemouse", "pyspacemouse")]
 )
 def test_device_backends_name_the_missing_package(backend, package, tmp_path, monkeypatch):
-    if importlib.util.find_spec(package) is not None:
-        pytest.skip(f"{package} is installed here; the missing-package message cannot be checked")
+    for name in [m for m in sys.modules if m == package or m.startswith(package + ".")] + [package]:
+        monkeypatch.setitem(sys.modules, name, None)  # installed or not: the import fails as if missing
     monkeypatch.setenv("HF_HOME", str(tmp_path))
     from lerobot_ccvla_sim.teleop import CCVLASharedTeleop, CCVLASharedTeleopConfig
     from lerobot_ccvla_sim.teleop_backends import BackendUnavailable
@@ -225,3 +225,25 @@ def test_clock_episode_signal(robot, monkeypatch):
         assert phases[6] == ("episode", 1, 1)
     finally:
         robot.config.episode_signal = "none"
+
+
+def test_keyboard_keys_leave_lerobot_records_own_keys_alone(monkeypatch):
+    """No teleop key may also be one of lerobot-record's keys (n/r/q letters: next, re-record, quit)."""
+    from lerobot.utils import keyboard_input
+
+    from lerobot_ccvla_sim.teleop_backends import KeyboardBackend
+
+    seen = {}
+    monkeypatch.setattr(
+        keyboard_input, "create_key_listener", lambda on_key, **kw: seen.setdefault("cb", on_key)
+    )
+    monkeypatch.setattr(keyboard_input, "is_headless", lambda: False, raising=False)
+    _, events = keyboard_input.init_keyboard_listener()
+    assert "cb" in seen, "lerobot's listener factory changed: update this test"
+    before = dict(events)
+    seen["cb"]("r")
+    assert events != before, "lerobot no longer reacts to 'r': the check below would pass vacuously"
+    events.update(before)
+    for key in [*KeyboardBackend._AXES, "c", "v"]:
+        seen["cb"](key)
+        assert events == before, f"teleop key {key!r} is also a lerobot-record key"
