@@ -29,9 +29,39 @@ def _law(name, **kw):
     return make_stiffness_law(name, **params)
 
 
-def test_rate_bound_formula():
-    k, w, z = 900.0, 10.0, 3.0
-    assert stiffness_rate_bound(k, w, z) == pytest.approx(2 * w * 30.0**3 / (30.0 + 2 * z * w))
+@pytest.mark.parametrize("w, z", [(10.0, 3.0), (4.0, 1.0), (25.0, 0.7)])
+def test_rate_bound_has_the_papers_two_regimes(w, z):
+    # eq. 7's two limits, independent of how it is written: a stiff spring (√K ≫ 2ζω) may grow at most
+    # exponentially with rate 2ω; a soft one (√K ≪ 2ζω) at most as K^{3/2}/ζ
+    stiff, soft = (2 * z * w * 1e4) ** 2, (2 * z * w * 1e-4) ** 2
+    assert stiffness_rate_bound(stiff, w, z) / stiff == pytest.approx(2 * w, rel=1e-3)
+    assert stiffness_rate_bound(soft, w, z) / soft**1.5 == pytest.approx(1 / z, rel=1e-3)
+    ks = np.geomspace(1.0, 1e6, 50)
+    rates = [stiffness_rate_bound(k, w, z) for k in ks]
+    assert all(np.diff(rates) > 0)  # a stiffer spring may always grow faster in absolute terms
+
+
+def test_rate_limited_stiffening_follows_the_continuous_bound():
+    # the law steps K_k = K_{k-1} + dt·bound(K_{k-1}) when it wants more: forward Euler of K̇ = bound(K);
+    # an ODE solver gives the continuous-time limit it must approach and never exceed (bound is convex)
+    from scipy.integrate import solve_ivp
+
+    law = _law("paper", k_init=400.0, lam=1e6, beta=1.0)
+    law.update([1e3, 0, 0], [0, 0, 0])  # then the error falls every update: the law wants +∞ stiffness
+    ks = [law.k[0]]
+    for i in range(60):
+        ks.append(law.update([1e3 / (i + 2), 0, 0], [0, 0, 0])[0])
+    t = np.arange(len(ks)) * COMMON["update_dt"]
+    sol = solve_ivp(
+        lambda _, k: [stiffness_rate_bound(k[0], COMMON["omega"], COMMON["zeta"])],
+        (0.0, t[-1]), [ks[0]], t_eval=t, rtol=1e-9, atol=1e-9,
+    )  # fmt: skip
+    ode = sol.y[0]
+    reach = next(i for i, k in enumerate(ks) if k >= 2500.0)  # saturated at K_max from here on
+    assert 10 < reach < len(ks) - 1
+    assert all(k <= o + 1e-6 for k, o in zip(ks[:reach], ode[:reach], strict=True))
+    np.testing.assert_allclose(ks[:reach], ode[:reach], rtol=0.12)  # Euler error at 2ω·dt = 0.2 per step
+    assert ks[reach:] == [2500.0] * (len(ks) - reach)
 
 
 @pytest.mark.parametrize("mass", [0.5, 5.0, 12.0])

@@ -14,6 +14,7 @@ from policy_data import history_task, raw_batch, tiny_policy
 from lerobot_ccvla.policies.ccvla.configuration_ccvla import CCVLAConfig
 from lerobot_ccvla.policies.ccvla.modeling_ccvla import (
     NEW_MODULE_PREFIXES,
+    UNUSED_PREFIX,
     VLM_PREFIX,
     CCVLAPolicy,
     CCVLAPytorch,
@@ -462,9 +463,18 @@ def test_stage2_freezes_the_vlm_by_default_and_the_stage1_network_on_request(dat
     assert changed and changed <= trainable
     assert any(n.startswith("model.action_out_proj.moe.experts.") for n in changed)
 
-    everything, _, _ = tiny_policy(H, chunk=T, stage=2, stage2_trainable="all")
-    assert all(p.requires_grad for p in everything.parameters())
+    everything, pre, _ = tiny_policy(H, chunk=T, stage=2, stage2_trainable="all")
+    unused = {n for n, _ in everything.named_parameters() if n.startswith(UNUSED_PREFIX)}
+    assert unused and all(p.requires_grad != (n in unused) for n, p in everything.named_parameters())
     stage1, _, _ = tiny_policy(H, chunk=T, stage=1)
-    assert all(p.requires_grad for p in stage1.parameters())
+    assert all(p.requires_grad != n.startswith(UNUSED_PREFIX) for n, p in stage1.named_parameters())
+    # the frozen LM head is really unused: trainable again, it gets no gradient from the loss
+    for p in everything.parameters():
+        p.requires_grad_(True)
+    loss, _ = _forward(everything, pre(raw_batch(data, range(2))))
+    loss.backward()
+    grads = {n: p.grad for n, p in everything.named_parameters()}
+    assert all(grads[n] is None for n in unused)
+    assert sum(g is not None for g in grads.values()) > 0.9 * len(grads)
     with pytest.raises(ValueError, match="stage2_trainable must be one of"):
         CCVLAConfig(model_size="tiny", stage=2, stage2_trainable="backbone")

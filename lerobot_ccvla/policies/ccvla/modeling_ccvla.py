@@ -75,6 +75,9 @@ NEW_MODULE_PREFIXES = (
     "model.action_out_proj.moe.",
 )
 VLM_PREFIX = "model.paligemma_with_expert.paligemma."  # the VLM incl. vision tower and projector
+# pi0 never calls its action expert's LM head (actions leave through action_out_proj): kept in checkpoints
+# for compatibility, never trained (257k × 1024 at the paper size: optimizer state, DDP traffic for nothing)
+UNUSED_PREFIX = "model.paligemma_with_expert.gemma_expert.lm_head."
 _HUB_KWARGS = (
     "force_download",
     "resume_download",
@@ -373,13 +376,17 @@ class CCVLAPolicy(PI0Policy):
             )
         if config.stage == 2 and self.model.force_enabled:
             self.freeze_for_stage2(config.stage2_trainable)
+        for name, param in self.named_parameters():
+            if name.startswith(UNUSED_PREFIX):
+                param.requires_grad_(False)
         self.model.to(config.device)
         self.reset()
 
     def freeze_for_stage2(self, trainable: str) -> None:
         """Stage-II freezing: ``"expert"`` (the paper) freezes the PaliGemma VLM and its vision tower and
         trains the action expert, pi0's heads and the force branch; ``"new"`` trains only the force branch
-        (:data:`NEW_MODULE_PREFIXES`); ``"all"`` leaves every parameter as it is."""
+        (:data:`NEW_MODULE_PREFIXES`); ``"all"`` trains every parameter pi0 uses (:data:`UNUSED_PREFIX` never
+        trains)."""
         if trainable == "all":
             return
         for name, param in self.named_parameters():
