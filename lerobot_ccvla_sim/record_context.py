@@ -3,15 +3,20 @@
 * :func:`_record_loop_locals` / :func:`_record_call_locals`: the locals of lerobot-record's ``record_loop`` /
   ``record(cfg)`` when they are on the call stack (the robot reads the episode clock and the dataset config
   there; lerobot passes neither to a robot);
+* :func:`make_episodes_durable`: every saved episode closed on disk, so a SIGKILL (out of memory, power
+  loss) loses only the episode being recorded;
 * :func:`preflight_recording`: before lerobot creates or resumes the dataset, refuse a ``--dataset.root`` that
   cannot be written, less free disk than :func:`recording_bytes_estimate` of the requested episodes, and
   ``--resume=true`` on a dataset a killed lerobot-record left unfinished (:func:`unfinished_recording` says
-  how to repair it).
+  how to repair it); the staging frames of the one episode a SIGKILL interrupted in a durable dataset are
+  removed, so ``--resume=true`` continues.
 """
 
 from __future__ import annotations
 
+import functools
 import json
+import logging
 import math
 import os
 import shutil
@@ -57,6 +62,60 @@ def _record_call_locals(max_depth: int = 8) -> dict[str, Any] | None:
     return None
 
 
+logger = logging.getLogger(__name__)
+
+
+DURABLE_FILE_SIZE_MB = 1e-6  # any file is "full": the next episode starts new files (lerobot needs > 0)
+
+
+def make_episodes_durable(dataset: Any) -> bool:
+    """Make lerobot 0.6.1's writer close every episode's files once it is saved (idempotent).
+
+    lerobot appends episodes to open parquet files (data and ``meta/episodes/``, the index buffered for 10
+    episodes) and footers them only when recording ends: a SIGKILL loses every episode of the session. Here
+    each saved episode gets its own data, video and ``meta/episodes/`` files (the size limits lerobot rolls
+    files over at are set to :data:`DURABLE_FILE_SIZE_MB`, in ``meta/info.json`` too), its index is written at once, and both parquet
+    writers are closed after ``save_episode``, so a killed session keeps every finished episode. The cost is
+    a few small files per episode. Returns False (with a warning, nothing changed) where the writer is not
+    the one this was written for, or where videos are encoded in batches of several episodes.
+    """
+    if getattr(dataset, "_ccvla_durable", False):
+        return True
+    meta, writer = getattr(dataset, "meta", None), getattr(dataset, "writer", None)
+    info = getattr(meta, "info", None)
+    needed = (
+        hasattr(meta, "_metadata_buffer_size") and hasattr(meta, "_close_writer")
+        and hasattr(writer, "close_writer") and hasattr(info, "data_files_size_in_mb")
+        and hasattr(info, "video_files_size_in_mb")
+    )  # fmt: skip
+    if not needed:
+        logger.warning(
+            "ccvla_ur5e_sim: unknown LeRobotDataset writer: episodes stay buffered (SIGKILL loses them)"
+        )
+        return False
+    if getattr(dataset, "batch_encoding_size", 1) != 1:
+        logger.warning(
+            "ccvla_ur5e_sim: --dataset.video_encoding_batch_size > 1 encodes videos every few episodes: "
+            "a SIGKILL loses the episodes not yet encoded"
+        )
+        return False
+    meta._metadata_buffer_size = 1
+    info.data_files_size_in_mb = DURABLE_FILE_SIZE_MB
+    info.video_files_size_in_mb = DURABLE_FILE_SIZE_MB
+    save = dataset.save_episode
+
+    @functools.wraps(save)
+    def save_and_close(*args: Any, **kwargs: Any) -> Any:
+        out = save(*args, **kwargs)
+        writer.close_writer()  # the episode's data parquet gets its footer
+        meta._close_writer()  # its meta/episodes row is written and footered
+        return out
+
+    dataset.save_episode = save_and_close
+    dataset._ccvla_durable = True
+    return True
+
+
 VIDEO_BYTES_FRACTION = 0.1  # AV1 (crf 30) of sim frames: ~0.1 of the raw bytes at 32² (measured)
 DISK_MARGIN_BYTES = 16 * 2**20  # metadata, stats, encoder temporaries
 
@@ -88,14 +147,15 @@ def _episode_files(root: Path, info: dict, row: dict, videos: list[str]) -> list
     return files
 
 
-def unfinished_recording(root: str | Path) -> str | None:
+def unfinished_recording(root: str | Path, clear_staging: bool = False) -> str | None:
     """Why the dataset at ``root`` cannot be resumed because a lerobot-record writing it was killed
     without its cleanup (SIGKILL, out of memory, power loss), with the exact fix; None if it looks
     finished (or is absent).
 
     Signs: ``meta/info.json`` counts more episodes than ``meta/episodes/`` indexes, an unreadable
     parquet file (no footer), or staging frames under ``images/`` (lerobot would encode them into the
-    next episode's video)."""
+    next episode's video). ``clear_staging``: where the staging frames are the only sign (a durable dataset,
+    :func:`make_episodes_durable`, killed mid-episode), remove them and answer None."""
     import pyarrow.parquet as pq
 
     root = Path(root)
@@ -128,6 +188,15 @@ def unfinished_recording(root: str | Path) -> str | None:
             unreadable.append(f)
     staging = (root / "images").is_dir() and any((root / "images").rglob("frame-*"))
     counted, indexed = int(info.get("total_episodes", 0)), len(indices)
+    if counted == indexed and not unreadable and staging and clear_staging:
+        # a durable dataset (every finished episode closed on disk) killed mid-episode: only the staging
+        # frames of the unfinished episode are left, which lerobot would encode into the next episode
+        logger.warning(
+            "ccvla_ur5e_sim: %s: removing the staging frames of the episode a killed lerobot-record left "
+            "unfinished (its %d finished episodes are intact)", root, indexed,
+        )  # fmt: skip
+        shutil.rmtree(root / "images")
+        staging = False
     if counted == indexed and not unreadable and not staging:
         return None
     bad = ", ".join(str(p.relative_to(root)) for p in unreadable)
@@ -179,7 +248,7 @@ def preflight_recording(record_cfg: Any, robot_cfg: CCVLAUR5eSimConfig) -> None:
 
         root = HF_LEROBOT_HOME / ds.repo_id
     if record_cfg.resume:
-        problem = unfinished_recording(root)
+        problem = unfinished_recording(root, clear_staging=True)
         if problem:
             raise RuntimeError(problem)
     base = _nearest_existing(root.absolute())

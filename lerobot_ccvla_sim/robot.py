@@ -45,10 +45,11 @@ class and scene with their reason (:attr:`CCVLAUR5eSim.fault`); the observation 
 Recording faults (lerobot-record only). Before lerobot-record creates or resumes the dataset, the robot's
 constructor checks ``--dataset.root`` (:mod:`lerobot_ccvla_sim.record_context`): a root that cannot be
 created or written, less free disk space than the requested episodes need, and ``--resume=true`` on a
-dataset left unfinished by a killed lerobot-record (
-lerobot 0.6.1 writes the episode index and the parquet footers only when recording ends, so after SIGKILL
-the killed session's episodes are lost and a resume would silently write a dataset that no longer loads)
-each raise one error that names the path and the fix. During recording, SIGTERM and SIGHUP stop
+dataset left unfinished by a killed lerobot-record (a resume would silently write a dataset that no longer
+loads) each raise one error that names the path and the fix. During recording, every saved episode is
+closed on disk (``durable_episodes``: lerobot 0.6.1 alone writes the episode index and the parquet footers
+only when recording ends, so a SIGKILL would lose the whole session); after a SIGKILL mid-episode the
+finished episodes load and ``--resume=true`` continues. SIGTERM and SIGHUP stop
 lerobot-record through its own quit flags (finished episodes are saved, an unfinished one is discarded, the
 dataset is finalized and it exits 0) instead of killing it without saving anything.
 ``--display_data=true`` also logs,
@@ -72,7 +73,12 @@ from lerobot.robots.robot import Robot
 
 from lerobot_ccvla import schema
 from lerobot_ccvla.control.vgacc import CONTROLLER_MODES
-from lerobot_ccvla_sim.record_context import _record_call_locals, _record_loop_locals, preflight_recording
+from lerobot_ccvla_sim.record_context import (
+    _record_call_locals,
+    _record_loop_locals,
+    make_episodes_durable,
+    preflight_recording,
+)
 
 if TYPE_CHECKING:
     from lerobot_ccvla.control import VGACC, VGACCConfig
@@ -112,6 +118,7 @@ class CCVLAUR5eSimConfig(RobotConfig):
     hold_during_reset: bool = True  # hold the fresh scene's start pose during the reset phase
     channel: str = "default"  # in-process channel name shared with the ccvla_shared_teleop teleoperator
     display_extras: bool | None = None  # force/stiffness to Rerun (None: with --display_data)
+    durable_episodes: bool = True  # lerobot-record: close each saved episode's files (a SIGKILL keeps them)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -357,6 +364,8 @@ class CCVLAUR5eSim(Robot):
         dataset = loop.get("dataset")
         if dataset is not None:
             self.write_rate_contract(dataset)
+            if self.config.durable_episodes:
+                make_episodes_durable(dataset)
 
     def rate_contract(self) -> dict:
         """fps, history length and history period of this robot's observations (``schema.rate_contract``)."""

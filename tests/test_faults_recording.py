@@ -9,13 +9,14 @@ What lerobot 0.6.1 does, as these tests observe it (2 s episodes, 10 fps, 32² v
 * **SIGTERM / SIGHUP** would kill lerobot-record without any cleanup; while it runs, the sim robot turns
   them into lerobot-record's own quit flags (as the q key): finished episodes are saved, the unfinished one
   is discarded, the dataset is finalized and it exits 0 (tested with SIGTERM).
-* **SIGKILL** mid-episode: nothing is flushed. ``meta/info.json`` already counts the finished episodes, but
-  ``meta/episodes/`` (buffered, 10 episodes) is missing or lacks them and the session's data parquet has no
-  footer, so the session's finished episodes are lost: ``LeRobotDataset`` fails (it falls back to the Hub).
-  A first session leaves nothing recoverable (checked on a copy of the files at the instant of a SIGINT,
-  which is what a SIGKILL then leaves). After a killed *resumed* session the earlier sessions' files
-  are intact, but a plain ``--resume=true`` "succeeds" and writes a dataset with episode indices 0, 1, 3
-  that never loads again; the robot refuses that resume with the exact repair, which the test applies.
+* **SIGKILL** mid-episode flushes nothing. lerobot 0.6.1 alone footers its parquet files and writes
+  ``meta/episodes/`` (buffered, 10 episodes) only when recording ends, so the killed session's finished
+  episodes would be lost. The sim robot makes every saved episode durable (``--robot.durable_episodes``, on
+  by default: each episode in its own closed files): after a SIGKILL every finished episode loads, and
+  ``--resume=true`` continues (the robot removes the killed episode's staging frames first). With
+  ``--robot.durable_episodes=false`` a SIGKILL of a resumed session loses that session; a plain
+  ``--resume=true`` would then write a dataset with episode indices 0, 1, 3 that never loads again, so the
+  robot refuses it with the exact repair, which the test applies.
 * An unwritable ``--dataset.root`` and too little free disk space fail in the robot's constructor, before
   lerobot-record creates the dataset or records anything.
 """
@@ -51,18 +52,19 @@ def _env(tmp: Path) -> dict[str, str]:
             "OMP_NUM_THREADS": "1", "WANDB_MODE": "disabled"}  # fmt: skip
 
 
-def _record_cmd(root: Path | str, num_episodes: int, resume: bool = False) -> list[str]:
+def _record_cmd(root: Path | str, num_episodes: int, resume: bool = False, durable: bool = True) -> list[str]:
     return [str(BIN / "lerobot-record"), "--robot.type=ccvla_ur5e_sim", "--robot.task=wb_base",
             f"--robot.image_size={IMG}", f"--robot.fps={FPS}", "--teleop.type=ccvla_shared_teleop",
             "--teleop.backend=scripted", f"--dataset.repo_id={REPO}", f"--dataset.root={root}",
             "--dataset.single_task=wipe the whiteboard", f"--dataset.fps={FPS}",
             f"--dataset.num_episodes={num_episodes}", f"--dataset.episode_time_s={EPISODE_S}",
             "--dataset.reset_time_s=0", "--dataset.push_to_hub=false", "--dataset.no_stamp=true",
-            "--display_data=false", "--play_sounds=false", f"--resume={str(resume).lower()}"]  # fmt: skip
+            "--display_data=false", "--play_sounds=false", f"--resume={str(resume).lower()}",
+            f"--robot.durable_episodes={str(durable).lower()}"]  # fmt: skip
 
 
-def _record(tmp: Path, root: Path | str, num_episodes: int, resume: bool = False):
-    cmd = _record_cmd(root, num_episodes, resume)
+def _record(tmp: Path, root: Path | str, num_episodes: int, resume: bool = False, durable: bool = True):
+    cmd = _record_cmd(root, num_episodes, resume, durable)
     proc = subprocess.run(cmd, env=_env(tmp), capture_output=True, text=True, timeout=TIMEOUT_S)
     return proc.returncode, proc.stdout + proc.stderr
 
@@ -80,16 +82,22 @@ def _staged_frames(root: Path, episode: int) -> int:
 
 
 def _record_and_kill(
-    tmp: Path, root: Path, sig: int, finished: int, resume: bool = False, snapshot: Path | None = None
+    tmp: Path,
+    root: Path,
+    sig: int,
+    finished: int,
+    resume: bool = False,
+    snapshot: Path | None = None,
+    durable: bool = True,
 ) -> dict:
     """Start lerobot-record (5 episodes), wait on disk until ``finished`` episodes are saved in total and the
     next one has staged >= 3 frames (it is mid-episode), send ``sig``; return rc, log and what was seen.
 
     ``snapshot``: copy ``root`` there just before the signal — the files a SIGKILL at that instant leaves
     (SIGKILL flushes nothing: what is on disk then is all there is)."""
-    log_file = tmp / f"record_{sig}_{finished}.log"
+    log_file = tmp / f"record_{sig}_{finished}_{durable}.log"
     with open(log_file, "w") as log:
-        cmd = _record_cmd(root, 5, resume)
+        cmd = _record_cmd(root, 5, resume, durable)
         p = subprocess.Popen(cmd, env=_env(tmp), stdout=log, stderr=subprocess.STDOUT)
         try:
             deadline = time.monotonic() + TIMEOUT_S
@@ -153,35 +161,46 @@ def _assert_loads(summary: dict, n: int) -> None:
 
 # ----------------------------------------------------------------------------------------------- scenarios
 def _chain_interrupts(tmp: Path) -> dict:
-    """SIGINT in episode 1 → resume, SIGTERM in episode 2 → resume, SIGKILL in episode 3 → the resume
-    refusal's repair → resume; the dataset is loaded after every step."""
+    """SIGINT in episode 1 → resume, SIGTERM in episode 2 → resume, SIGKILL in episode 3 → resume; and from a
+    copy of the dataset after SIGTERM, a non-durable resumed session SIGKILLed in episode 3 → the resume
+    refusal's repair → resume. The dataset is loaded after every step."""
     root, out = tmp / "ds", {}
     out["sigint"] = _record_and_kill(tmp, root, signal.SIGINT, finished=1, snapshot=tmp / "at_kill")
     out["first_kill"] = _first_session_sigkill_state(tmp / "at_kill")
     out["after_sigint"] = _load(root)
     out["sigterm"] = _record_and_kill(tmp, root, signal.SIGTERM, finished=2, resume=True)
     out["after_sigterm"] = _load(root)
+    shutil.copytree(root, tmp / "ds_plain")
     out["sigkill"] = _record_and_kill(tmp, root, signal.SIGKILL, finished=3, resume=True)
     out["after_sigkill"] = _load(root)
+    out["staging_after_sigkill"] = (root / "images").exists() and any((root / "images").rglob("*.png"))
+    out["resumed_after_sigkill"] = _record(tmp, root, 1, resume=True)
+    out["after_resume"] = _load(root)
+
     from lerobot_ccvla_sim.record_context import unfinished_recording
 
+    plain = tmp / "ds_plain"  # lerobot's own writer behaviour: --robot.durable_episodes=false
+    out["plain_sigkill"] = _record_and_kill(
+        tmp, plain, signal.SIGKILL, finished=3, resume=True, durable=False
+    )
+    out["plain_after_sigkill"] = _load(plain)
     # what the robot's constructor answers lerobot-record --resume=true now (preflight_recording; its CLI
     # wiring: the unwritable-root test, and the resume below passes through it)
-    out["why"] = msg = unfinished_recording(root)
+    out["why"] = msg = unfinished_recording(plain, clear_staging=True)
     # apply the repair exactly as the refusal spells it out
     m = re.search(r'To keep them and resume: delete (.*?); in meta/info.json set "total_episodes": (\d+), '
                   r'"total_frames": (\d+), "splits": \{"train": "0:(\d+)"\}', msg)  # fmt: skip
     assert m, msg[-3000:]
     out["repair"] = m.groups()
     for rel in m.group(1).split(", "):
-        path = root / rel
+        path = plain / rel
         shutil.rmtree(path) if path.is_dir() else path.unlink()
-    info = json.loads((root / "meta" / "info.json").read_text())
+    info = json.loads((plain / "meta" / "info.json").read_text())
     n, frames, split = int(m.group(2)), int(m.group(3)), f"0:{m.group(4)}"
     info.update(total_episodes=n, total_frames=frames, splits={"train": split})
-    (root / "meta" / "info.json").write_text(json.dumps(info, indent=4))
-    out["resumed"] = _record(tmp, root, 1, resume=True)
-    out["after_repair"] = _load(root)
+    (plain / "meta" / "info.json").write_text(json.dumps(info, indent=4))
+    out["resumed"] = _record(tmp, plain, 1, resume=True, durable=False)
+    out["after_repair"] = _load(plain)
     return out
 
 
@@ -199,7 +218,7 @@ def _first_session_sigkill_state(root: Path) -> dict:
     except Exception:  # noqa: BLE001
         out["data_readable"] = False
     out["load"] = _load(root)
-    out["why"] = unfinished_recording(root)  # what a --resume=true is answered (see _preflight)
+    out["why"] = unfinished_recording(root, clear_staging=True)  # what a --resume=true is answered
     return out
 
 
@@ -280,28 +299,37 @@ def test_sigterm_stops_lerobot_record_through_its_quit_flags(runs):
     assert expected in out["log"] and "KeyboardInterrupt" not in out["log"], out["log"][-3000:]
 
 
-def test_sigkill_of_a_first_session_loses_it_and_resume_says_so(runs):
-    """A copy of the files at the instant of the chain's SIGINT (episode 0 finished, episode 1 half
-    recorded): what a SIGKILL then leaves. A real SIGKILL (of a resumed session): the next test."""
-    out = runs["chain"].result()["first_kill"]
-    # lerobot 0.6.1: info.json counts the finished episode, but its data parquet has no footer and
-    # meta/episodes/ was never written (buffered until 10 episodes or the end of recording)
-    assert not out["data_readable"] and not any(f.startswith("meta/episodes") for f in out["files"])
-    assert "error" in out["load"]  # LeRobotDataset falls back to the Hub (offline: OfflineModeIsEnabled)
-    why = out["why"]  # --resume=true: refused by the robot's constructor before lerobot loads the dataset
-    assert why.startswith(f"ccvla_ur5e_sim: cannot --resume the dataset at {out['root']}")
-    assert "meta/info.json counts 1 episodes, meta/episodes/ indexes 0" in why
-    assert "unreadable: data/chunk-000/file-000.parquet" in why and "staging frames left in images/" in why
-    assert "Nothing in it is recoverable: move or delete" in why
-    with pytest.raises(RuntimeError, match="Nothing in it is recoverable"):
-        _preflight(out["root"], resume=True)  # what the robot's constructor runs under lerobot-record
-
-
-def test_sigkill_of_a_resumed_session_refuses_resume_and_the_documented_repair_works(runs):
+def test_sigkill_mid_episode_keeps_every_finished_episode_and_resume_continues(runs):
     out = runs["chain"].result()
     assert out["sigkill"]["rc"] == -signal.SIGKILL and out["sigkill"]["episodes_at_kill"] == 3
-    assert "error" in out["after_sigkill"]  # the killed session's files make the dataset unloadable
+    _assert_loads({**out["after_sigkill"], "staging_pngs": 0}, 3)  # the killed episode 3: staging only
+    assert out["staging_after_sigkill"] and out["after_sigkill"]["staging_pngs"] > 0
+    before, after = out["after_sigterm"], out["after_sigkill"]
+    np.testing.assert_array_equal(after["state"][after["episode_index"] < 2], before["state"])
+    rc, log = out["resumed_after_sigkill"]
+    assert rc == 0, log[-3000:]
+    assert "removing the staging frames of the episode a killed lerobot-record left unfinished" in log
+    final = out["after_resume"]
+    _assert_loads(final, 4)  # no staging frames left, episode 3 recorded afresh
+    np.testing.assert_array_equal(final["state"][final["episode_index"] < 3], after["state"])
+
+
+def test_sigkill_of_a_first_session_keeps_its_finished_episode(runs):
+    """A copy of the files at the instant of the chain's SIGINT (episode 0 finished, episode 1 half
+    recorded): what a SIGKILL then leaves."""
+    out = runs["chain"].result()["first_kill"]
+    assert out["data_readable"] and any(f.startswith("meta/episodes") for f in out["files"])
+    _assert_loads({**out["load"], "staging_pngs": 0}, 1)
+    assert out["why"] is None  # --resume=true: only the staging frames were left, and they are removed
+    assert not (out["root"] / "images").exists()
+
+
+def test_sigkill_of_a_non_durable_session_refuses_resume_and_the_documented_repair_works(runs):
+    out = runs["chain"].result()
+    assert out["plain_sigkill"]["rc"] == -signal.SIGKILL and out["plain_sigkill"]["episodes_at_kill"] == 3
+    assert "error" in out["plain_after_sigkill"]  # lerobot's buffered writer: the session is lost
     why = out["why"]
+    assert why.startswith("ccvla_ur5e_sim: cannot --resume the dataset at ")
     assert "meta/info.json counts 3 episodes, meta/episodes/ indexes 2" in why
     assert "Episodes 0..1 (finished sessions) are intact" in why
     deleted, total, _, _ = out["repair"]
@@ -316,6 +344,23 @@ def test_sigkill_of_a_resumed_session_refuses_resume_and_the_documented_repair_w
     e0, e2 = after["state"][after["episode_index"] == 0, :2], after["state"][after["episode_index"] == 2, :2]
     m = min(len(e0), len(e2))
     assert np.abs(e0[:m] - e2[:m]).max() > 1e-3
+
+
+def test_a_dataset_killed_without_durable_episodes_cannot_be_resumed(tmp_path):
+    """The first-session case of lerobot's own writer: nothing recoverable, and the refusal says so."""
+    from lerobot_ccvla_sim.record_context import unfinished_recording
+
+    root = tmp_path / "ds"
+    (root / "meta").mkdir(parents=True)
+    (root / "meta" / "info.json").write_text(json.dumps({"total_episodes": 1, "features": {}}))
+    (root / "data" / "chunk-000").mkdir(parents=True)
+    (root / "data" / "chunk-000" / "file-000.parquet").write_bytes(b"PAR1 no footer")  # killed mid-file
+    why = unfinished_recording(root, clear_staging=True)
+    assert "meta/info.json counts 1 episodes, meta/episodes/ indexes 0" in why
+    assert "unreadable: data/chunk-000/file-000.parquet" in why
+    assert "Nothing in it is recoverable: move or delete" in why
+    with pytest.raises(RuntimeError, match="Nothing in it is recoverable"):
+        _preflight(root, resume=True)
 
 
 def test_unwritable_root_fails_before_anything_is_recorded(runs):
