@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from lerobot_ccvla import schema
@@ -520,10 +520,6 @@ def _with_final_demand(chunks, fz: float):
 
 def _stability_case(mode_law, ke, lag, chunks, final_fz, noise, **cfg):
     mode, law = mode_law
-    if law == "directional" and mode == "variable":
-        # a free axis meeting an unexpected contact can relay-cycle (see the xfail below): here the held
-        # action demands a force, as when pressing
-        assume(final_fz >= 5.0)
     c = VGACCConfig(mode=mode, stiffness_law=law, **cfg)
     check_stable(plant_run(c, ke, lag, _with_final_demand(chunks, final_fz), noise), c, final_fz, noise)
 
@@ -584,16 +580,16 @@ def test_finding_default_config_limit_cycles_with_2_ticks_of_lag_on_1e5(lag):
     check_stable(plant_run(cfg, 1e5, lag, [(1.0, [(0.0, 20.0)])]), cfg, 20.0, 0.0)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="finding: the directional law relay-cycles when a free axis (no demand) "
-    "meets a contact whose force lies between f_contact_off at K_min and f_contact_on at K_max "
-    "(6-33 N, ~1.2 s period, no lag needed); the stiffness hysteresis switches K_max <-> K_min",
-)
 @pytest.mark.parametrize("z_target", [-0.0137, -0.02])
-def test_finding_directional_law_relay_cycle_on_an_unexpected_contact(z_target):
+def test_directional_law_holds_an_unexpected_contact_soft_instead_of_relay_cycling(z_target):
+    """A free axis (no demand) pushed into a contact whose force lies between f_contact_off at K_min and
+    f_contact_on at K_max (here 6-33 N): releasing on the force at K_min alone switched K_max <-> K_min
+    forever (~1.2 s period); the release test on the force at K_max keeps it soft and settled."""
     cfg = VGACCConfig()
     check_stable(plant_run(cfg, 3e4, 0, [(0.05, [(z_target, 0.0)])], hold_s=6.0), cfg, 0.0, 0.0)
+    # ... and it is released (stiff again) once the target leaves the contact
+    out, last = plant_run(cfg, 3e4, 0, [(0.05, [(z_target, 0.0)]), (2.0, [(0.01, 0.0)])], hold_s=3.0)
+    assert out[-1, 0] == 0.0 and last.stiffness[2] == pytest.approx(cfg.k_max)
 
 
 @settings(max_examples=30, deadline=None)

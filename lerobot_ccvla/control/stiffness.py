@@ -39,9 +39,10 @@ Laws
 
   * an axis is **force-controlled** while ``|F_d|`` is demanded (on above ``f_demand_on``, off only after
     ``|F_d| < f_demand_off`` for ``t_release`` s) or while an *unexpected* contact force persists on it
-    (``|F_err| > f_contact_on`` for ``t_contact_on`` s, off after ``|F_err| < f_contact_off`` for
-    ``t_release`` s): it adapts **down** toward K_min, since the static force error at a misplaced target
-    is K·Δx;
+    (``|F_err| > f_contact_on`` for ``t_contact_on`` s, off after ``|F_err|·K_max/K < f_contact_off`` for
+    ``t_release`` s, i.e. once the force would stay low at K_max too, so a contact whose force lies inside
+    the band at K_min and above it at K_max holds the axis soft instead of relay-cycling): it adapts
+    **down** toward K_min, since the static force error at a misplaced target is K·Δx;
   * every other axis adapts **up** toward K_max, since its path error under friction is F/K;
   * step ``α = λ|F_err| + α_min`` (RPROP-like magnitude, never stalls), then the EMA filter, saturation
     and the rate bound of the paper.
@@ -257,7 +258,11 @@ class DirectionalStiffnessLaw(_BoundedLaw):
                     self.contact[i] = True
             else:
                 self._t_err_high[i] = 0.0
-                if self.contact[i] and ae < self.f_contact_off:
+                # release only once the force would stay below f_contact_off at K_max too: quasi-statically
+                # the contact force scales at most with K, so testing the force at K_min alone relay-cycles
+                # whenever the contact force lies between f_contact_off at K_min and f_contact_on at K_max
+                at_k_max = ae * self.k_max / max(self.k[i], 1e-9)
+                if self.contact[i] and at_k_max < self.f_contact_off:
                     self._t_err_low[i] += h
                     if self._t_err_low[i] >= self.t_release:
                         self.contact[i] = False
