@@ -24,8 +24,8 @@ Phases (one action per policy step, 1/fps s):
    spring force collapses from ≈23 N to ≈2–4 N for ≈40 ms while the cap travels to its hard stop, and the
    slow ramp keeps the force after the hard stop (≈F_d) from masking that dip in the 0.1 s block mean.
    Before the latch the measured force only rises (worst pre-latch dip below ``M`` over 120 seeded episodes:
-   0.8 N). A latch right at the end of the stroke (the hidden variation's stiff catch 0.3 mm behind it)
-   gives only a ≈20 ms dip, so the click also counts when the press *stops yielding*: over the last two
+   0.8 N). A latch near the end of the stroke (the hidden variation's stiff catch 1 mm behind it) can
+   give only a ≈20 ms dip, so the click also counts when the press *stops yielding*: over the last two
    policy steps the block-mean force rose ≥ ``YIELD_MIN_DF`` (1 N) while the TCP sank less than
    ΔF / ``YIELD_STIFFNESS`` (20 N/mm; the unlatched springs yield at ≤ 9 N/mm, the catch through the pads and
    servo at ≈ 40 N/mm). Without a click for ``PRESS_TIMEOUT`` (8 s) the expert withdraws anyway.

@@ -43,8 +43,10 @@ reset draws, after every visible quantity (:class:`ButtonMechanism`,
 * latch depth ``d_L`` ~ U[3, 9.5] mm (``HIDDEN_LATCH_DEPTH``) and latch force ``F_L`` ~ U[15, 35] N
   (``HIDDEN_LATCH_FORCE``): the spring keeps its 8 N preload and gets the rate ``(F_L − 8 N) / d_L``
   (0.7–9 N/mm), so it reaches ``F_L`` exactly at ``d_L``;
-* the hard stop sits ``HIDDEN_OVERTRAVEL`` = 0.3 mm behind the latch (an e-stop latches at the end of its
-  stroke), and once the catch is engaged the end stops are ``HIDDEN_CATCH_STIFFENING`` = 30× stiffer
+* the hard stop sits ``HIDDEN_OVERTRAVEL`` = 1 mm behind the latch (an e-stop latches near the end of its
+  stroke: the short snap-through makes the click show in the 10 Hz force history, a 10–25 N drop of the
+  0.1 s block means, where 0.3 mm gave ≈ 1–3 N), and once the catch is engaged the end stops are
+  ``HIDDEN_CATCH_STIFFENING`` = 30× stiffer
   (:class:`ButtonMechanism`; the rest position before the latch is unchanged);
 * the preload, the rest position, the latched hold depth (2.5 mm) and everything visible stay as above, so
   the images at reset are pixel-identical to the nominal button's and the latched cap looks the same.
@@ -100,7 +102,7 @@ CAP_ARMATURE = 0.02  # kg
 LIMIT_SOLREF = (0.004, 1.0)
 HIDDEN_LATCH_DEPTH = (0.003, 0.0095)  # m, uniform range of the hidden latch depth
 HIDDEN_LATCH_FORCE = (15.0, 35.0)  # N, uniform range of the hidden spring force at the latch
-HIDDEN_OVERTRAVEL = 0.0003  # m, hidden condition: the hard stop sits this far behind the latch
+HIDDEN_OVERTRAVEL = 0.001  # m, hidden condition: the hard stop sits this far behind the latch
 HIDDEN_CATCH_STIFFENING = 30.0  # hidden condition: end-stop stiffness factor once the catch is engaged
 WITHDRAW_CLEARANCE = 0.03  # m, TCP above the cap's rest top face for success
 PAD_TIP = 0.015  # m, closed finger pads reach this far past the TCP along the tool axis (sim_core)
