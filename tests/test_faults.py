@@ -553,9 +553,11 @@ def test_no_limit_cycle_up_to_3_ticks_of_lag_on_contacts_up_to_3e4(
 
 
 @settle
-@given(mode_law=MODES, ke=st.floats(3e4, 1e5), lag=st.integers(0, 1), chunks=chunk_seqs, final_fz=FINAL_FZ,
+@given(mode_law=MODES, ke=st.floats(3e4, 1e5), lag=st.integers(0, 3), chunks=chunk_seqs, final_fz=FINAL_FZ,
        noise=st.floats(0.0, 1.0))  # fmt: skip
-def test_no_limit_cycle_up_to_1_tick_of_lag_on_contacts_up_to_1e5(mode_law, ke, lag, chunks, final_fz, noise):
+def test_no_limit_cycle_up_to_3_ticks_of_lag_on_contacts_up_to_1e5(
+    mode_law, ke, lag, chunks, final_fz, noise
+):
     _stability_case(mode_law, ke, lag, chunks, final_fz, noise)
 
 
@@ -563,21 +565,19 @@ def test_no_limit_cycle_up_to_1_tick_of_lag_on_contacts_up_to_1e5(mode_law, ke, 
 @given(mode_law=MODES, ke=st.floats(1e3, 1e5), lag=st.integers(0, 3), chunks=chunk_seqs, final_fz=FINAL_FZ,
        noise=st.floats(0.0, 1.0))  # fmt: skip
 def test_d_min_600_has_no_limit_cycle_up_to_3_ticks_of_lag_on_1e5(mode_law, ke, lag, chunks, final_fz, noise):
-    """The mitigation for the finding below: a damping floor of 600 N·s/m (default 100)."""
+    """A fixed damping floor of 600 N·s/m (default 100) is stable too (it costs the sim's WB tracking)."""
     _stability_case(mode_law, ke, lag, chunks, final_fz, noise, d_min=600.0)
 
 
-LAG_FINDING = (
-    "finding: the default config limit-cycles with >= 2 ticks of servo lag on a 1e5 N/m contact at a 20 N "
-    "demand (0-43 N at ~40 Hz, below the 75 N stop); d_min=600 removes it in this model (test above)"
-)
-
-
-@pytest.mark.xfail(strict=True, reason=LAG_FINDING)
 @pytest.mark.parametrize("lag", [2, 3])
-def test_finding_default_config_limit_cycles_with_2_ticks_of_lag_on_1e5(lag):
+def test_default_config_is_stable_with_2_3_ticks_of_lag_on_1e5(lag):
+    """2-3 ticks of servo lag against a 1e5 N/m contact at a 20 N demand: without the contact-stiffness
+    damping floor (``contact_damping_ratio=0``) the default limit-cycles (0-43 N at ~40 Hz, below 75 N)."""
     cfg = VGACCConfig()
     check_stable(plant_run(cfg, 1e5, lag, [(1.0, [(0.0, 20.0)])]), cfg, 20.0, 0.0)
+    off = VGACCConfig(contact_damping_ratio=0.0)
+    with pytest.raises(AssertionError):
+        check_stable(plant_run(off, 1e5, lag, [(1.0, [(0.0, 20.0)])]), off, 20.0, 0.0)
 
 
 @pytest.mark.parametrize("z_target", [-0.0137, -0.02])

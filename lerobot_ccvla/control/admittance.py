@@ -16,10 +16,12 @@ sinks toward ``x_d,z − F_d/K`` until the contact pushes back with 40 N.
   with K = 2500, ζ = 3, M = 5) — kept for the ablation.
 
 Damping: ``D = max(2ζ√(K·M), d_min)`` per axis, recomputed every step from the current (filtered) K; the
-floor keeps enough damping against stiff contact when K adapts down. Integration: semi-implicit Euler at
-``dt``. Rotation is integrated on the quaternion (``q ← exp(ω dt) ⊗ q``, base-frame ω), the orientation
-error is the quaternion log, never Euler angles. An optional :class:`~.safety.ReferenceLimiter` clips the
-output; the internal state is then re-synchronised to the clipped pose (anti-windup).
+floor keeps enough damping against stiff contact when K adapts down; :meth:`Admittance.set_contact_floor`
+raises it per translational axis (VG-ACC sets it from the estimated contact stiffness). Integration:
+semi-implicit Euler at ``dt``. Rotation is integrated on the quaternion (``q ← exp(ω dt) ⊗ q``, base-frame
+ω), the orientation error is the quaternion log, never Euler angles. An optional
+:class:`~.safety.ReferenceLimiter` clips the output; the internal state is then re-synchronised to the
+clipped pose (anti-windup).
 """
 
 from __future__ import annotations
@@ -110,16 +112,25 @@ class Admittance:
         self.we = (0.0, 0.0, 0.0)  # ω − R(q_e) ω_d
         self.damp = [0.0] * 6
         self._damp_for = None
+        self.contact_floor = (0.0, 0.0, 0.0)  # extra translational damping floors (N·s/m), set per contact
         if self.limiter is not None:
             self.limiter.reset(p, q)
 
     def damping(self, stiffness) -> list[float]:
-        """D (6 floats) for stiffness K (6 floats): ``max(2ζ√(K·M), d_min)`` per axis."""
+        """D (6 floats) for stiffness K (6 floats): ``max(2ζ√(K·M), d_min, contact floor)`` per axis."""
         out = []
         for i in range(6):
             d = self._cm[i] * math.sqrt(stiffness[i])
-            out.append(d if d > self._dmin[i] else self._dmin[i])
+            n = max(self._dmin[i], self.contact_floor[i]) if i < 3 else self._dmin[i]
+            out.append(d if d > n else n)
         return out
+
+    def set_contact_floor(self, floor) -> None:
+        """Per-step translational damping floors ``floor`` (3 floats, N·s/m; see :class:`~.vgacc.VGACC`)."""
+        floor = (float(floor[0]), float(floor[1]), float(floor[2]))
+        if floor != self.contact_floor:
+            self.contact_floor = floor
+            self._damp_for = None  # recompute D on the next step
 
     # -- float hot path -------------------------------------------------------------------------
     def _step(self, xd, vd, qd, wd, K, F) -> None:
@@ -135,6 +146,8 @@ class Admittance:
             sqrt = math.sqrt
             c0, c1, c2, c3, c4, c5 = self._cm
             n0, n1, n2, n3, n4, n5 = self._dmin
+            c_0, c_1, c_2 = self.contact_floor
+            n0, n1, n2 = (c_0 if c_0 > n0 else n0), (c_1 if c_1 > n1 else n1), (c_2 if c_2 > n2 else n2)
             d0, d1, d2 = c0 * sqrt(k0), c1 * sqrt(k1), c2 * sqrt(k2)
             d3, d4, d5 = c3 * sqrt(k3), c4 * sqrt(k4), c5 * sqrt(k5)
             d0, d1, d2 = (d0 if d0 > n0 else n0), (d1 if d1 > n1 else n1), (d2 if d2 > n2 else n2)

@@ -114,6 +114,7 @@ class VGACCConfig:
     zeta_rot: float = 4.0  # damping ratio for rotation
     d_min: float = 100.0  # damping floor (N·s/m) against stiff contact when K is low
     d_min_rot: float = 5.0  # rotational damping floor (N·m·s/rad)
+    contact_damping_ratio: float = 0.6  # ζ_c of the floor 2ζ_c√(K_e·M), K_e = estimated contact stiffness
     stiffness_update_every: int = 5  # control steps per stiffness update (1 = every step; 5 = 10 ms)
     lam: float = 2.0  # λ of α = λ|F_err| ((N/m)/N per update)
     beta: float = 0.5  # stiffness low-pass coefficient β, 0 < β ≤ 1
@@ -221,8 +222,8 @@ class VGACCConfig:
                     "admittance is under-damped (the paper asks for critical damping), above "
                     f"{MAX_DAMPING_RATIO} it barely moves",
                 )
-        for name in ("d_min", "d_min_rot", "lam", "alpha_min", "f_demand_off", "f_contact_off",
-                     "t_contact_on",
+        for name in ("d_min", "d_min_rot", "contact_damping_ratio", "lam", "alpha_min", "f_demand_off",
+                     "f_contact_off", "t_contact_on",
                      "t_release", "ff_ramp_s", "stop_backoff_m", "ft_gain", "ft_contact_force",
                      "ft_drag_gain", "ft_drag_mu"):  # fmt: skip
             v = getattr(self, name)
@@ -382,6 +383,8 @@ class VGACC:
         self._krot = (cfg.k_rot,) * 3
         self._position = cfg.mode == "position"
         self._every = cfg.stiffness_update_every
+        self._zc = cfg.contact_damping_ratio
+        self._zc2sqm = [2.0 * cfg.contact_damping_ratio * math.sqrt(m) for m in cfg.mass]
         self._ft_on = cfg.force_tracking_active
         self._inv_dt = 1.0 / cfg.dt
         self._tcache: tuple | None = None
@@ -411,6 +414,9 @@ class VGACC:
         self._fault: str | None = None
         self._pending_fault: str | None = None
         self._n = 0
+        self._ke = [0.0, 0.0, 0.0]  # estimated contact stiffness per translational axis (N/m)
+        self._ke_prev = (*(float(x) for x in p), 0.0, 0.0, 0.0)
+        self.admittance.set_contact_floor((0.0, 0.0, 0.0))
         self._phi = 0.0  # force integral along _ft_dir (N)
         self._psi = (0.0, 0.0, 0.0)  # tangential drag compensation (N)
         self._ft_dir = (0.0, 0.0, 1.0)
@@ -560,6 +566,8 @@ class VGACC:
             if self._n % self._every == 0:
                 kt = self.law.update((filt[0] - fd[0], filt[1] - fd[1], filt[2] - fd[2]), (s[8], s[9], s[10]))
                 self._k = (kt[0], kt[1], kt[2], *self._krot)
+                if self._zc:
+                    self._contact_damping(filt)
             wa = w if self.adm_filter is None else self.adm_filter.step(w)
             if self._ft_on:
                 fi = self._force_integral(fd, filt)
@@ -581,6 +589,27 @@ class VGACC:
         self._n += 1
         self._last = (s, fd, fi, filt, fault)
         return adm.pos, adm.quat, adm.vel, adm.omega, s[7]
+
+    def _contact_damping(self, filt) -> None:
+        """Per translational axis, estimate the contact stiffness K_e = |ΔF / Δx| over one stiffness update
+        (the filtered force against the compliant reference, in contact only) and floor the damping at
+        2ζ_c√(K_e·M). A stiff contact seen through servo lag rings at ≈ √(K_e/M) (tens of Hz), where the
+        damping that suits soft contact is too light; the sim's boards, springs and sockets (K_e ≈ 3e3–3e4
+        N/m) barely raise the floor above 2ζ√(K·M), a 1e5 N/m contact doubles it. Out of contact (|F| < 2 N)
+        the estimate decays (×0.8 per update)."""
+        pos, prev = self.admittance.pos, self._ke_prev
+        ke, floor = self._ke, []
+        for i in range(3):
+            f = filt[i]
+            dx, df = pos[i] - prev[i], f - prev[3 + i]
+            if abs(f) < 2.0:
+                ke[i] *= 0.8
+            elif abs(dx) > 5e-5:
+                sample = min(abs(df / dx), 1e6)
+                ke[i] += 0.3 * (sample - ke[i])
+            floor.append(self._zc2sqm[i] * math.sqrt(ke[i]))
+        self._ke_prev = (pos[0], pos[1], pos[2], filt[0], filt[1], filt[2])
+        self.admittance.set_contact_floor(floor)
 
     def _chunks_exhausted(self, t: float) -> str:
         """No chunk for ``chunk_timeout_s`` after the last one ended: glide the target to the current
