@@ -74,7 +74,8 @@ def make_episodes_durable(dataset: Any) -> bool:
     lerobot appends episodes to open parquet files (data and ``meta/episodes/``, the index buffered for 10
     episodes) and footers them only when recording ends: a SIGKILL loses every episode of the session. Here
     each saved episode gets its own data, video and ``meta/episodes/`` files (the size limits lerobot rolls
-    files over at are set to :data:`DURABLE_FILE_SIZE_MB`, in ``meta/info.json`` too), its index is written at once, and both parquet
+    files over at are set to :data:`DURABLE_FILE_SIZE_MB` while recording, and restored in ``meta/info.json``
+    when the dataset is finalized), its index is written at once, and both parquet
     writers are closed after ``save_episode``, so a killed session keeps every finished episode. The cost is
     a few small files per episode. Returns False (with a warning, nothing changed) where the writer is not
     the one this was written for, or where videos are encoded in batches of several episodes.
@@ -100,9 +101,10 @@ def make_episodes_durable(dataset: Any) -> bool:
         )
         return False
     meta._metadata_buffer_size = 1
+    sizes = (info.data_files_size_in_mb, info.video_files_size_in_mb)
     info.data_files_size_in_mb = DURABLE_FILE_SIZE_MB
     info.video_files_size_in_mb = DURABLE_FILE_SIZE_MB
-    save = dataset.save_episode
+    save, finalize = dataset.save_episode, dataset.finalize
 
     @functools.wraps(save)
     def save_and_close(*args: Any, **kwargs: Any) -> Any:
@@ -111,7 +113,18 @@ def make_episodes_durable(dataset: Any) -> bool:
         meta._close_writer()  # its meta/episodes row is written and footered
         return out
 
+    @functools.wraps(finalize)
+    def finalize_and_restore(*args: Any, **kwargs: Any) -> Any:
+        out = finalize(*args, **kwargs)
+        # a cleanly finished dataset keeps lerobot's own file-size limits (a later append rolls over as usual)
+        from lerobot.datasets.io_utils import write_info
+
+        info.data_files_size_in_mb, info.video_files_size_in_mb = sizes
+        write_info(info, meta.root)
+        return out
+
     dataset.save_episode = save_and_close
+    dataset.finalize = finalize_and_restore
     dataset._ccvla_durable = True
     return True
 
