@@ -20,8 +20,8 @@ Feature layout
 ``observation.state`` = ``tcp.{x,y,z,rx,ry,rz}``, ``gripper.width``, ``wrench.{fx..tz}`` (filtered
 current wrench), then ``wrench_history.{k}.{fx..tz}`` for k = 0 (oldest) … h−1, each entry the block
 mean of the 500 Hz wrench over one history period. ``action`` = ``tcp.*`` target pose,
-``gripper.width``, ``wrench.*`` desired contact wrench. Consumers split the state **by name** with
-:func:`split_state`, never by position guesses.
+``gripper.width``, ``wrench.*`` desired contact wrench. Consumers split the state **by name** (the policy's
+``ccvla_split_state`` processor step, with :func:`state_names`), never by position guesses.
 """
 
 from __future__ import annotations

@@ -202,3 +202,17 @@ def raw_batch(d: dict, idx: Any) -> dict[str, Any]:
         "action_is_pad": torch.zeros(n, chunk, dtype=torch.bool),
         "task": [TASK] * n,
     }
+
+
+def checkpoint_processors(pretrained: Path | str, config: Any) -> tuple[Any, Any]:
+    """The (pre, post) processors saved with a checkpoint, on the CPU, without lerobot's rename map."""
+    from lerobot.policies.factory import make_pre_post_processors
+
+    return make_pre_post_processors(
+        config,
+        pretrained_path=pretrained,
+        preprocessor_overrides={
+            "device_processor": {"device": "cpu"},
+            "rename_observations_processor": {"rename_map": {}},
+        },
+    )

@@ -135,8 +135,7 @@ def _run(cmd: list[str], env: dict[str, str]) -> str:
 def test_accelerate_two_process_stage2_stays_in_sync_and_reloads(tmp_path):
     from lerobot.configs import PreTrainedConfig
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    from lerobot.policies.factory import make_pre_post_processors
-    from policy_data import write_dataset
+    from policy_data import checkpoint_processors, write_dataset
     from safetensors.torch import load_file
 
     from lerobot_ccvla import schema
@@ -210,14 +209,7 @@ def test_accelerate_two_process_stage2_stays_in_sync_and_reloads(tmp_path):
     assert all(torch.equal(p, ranks[0][n]) for n, p in policy.named_parameters())
     cfg = PreTrainedConfig.from_pretrained(ckpt2)
     assert (cfg.type, cfg.stage, cfg.stage2_trainable) == ("ccvla", 2, "expert")
-    pre, post = make_pre_post_processors(
-        cfg,
-        pretrained_path=ckpt2,
-        preprocessor_overrides={
-            "device_processor": {"device": "cpu"},
-            "rename_observations_processor": {"rename_map": {}},
-        },
-    )
+    pre, post = checkpoint_processors(ckpt2, cfg)
     item = LeRobotDataset("local/ccvla_ddp", root=dataset, video_backend="pyav")[3]
     obs = {k: v for k, v in item.items() if k.startswith("observation.")}
     obs["task"] = item["task"]

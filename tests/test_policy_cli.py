@@ -13,7 +13,7 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 import pytest
 import torch
-from policy_data import write_dataset
+from policy_data import checkpoint_processors, write_dataset
 
 from lerobot_ccvla import schema
 
@@ -58,7 +58,7 @@ def dataset(tmp_path_factory) -> Path:
 def test_train_stage1_then_stage2_and_reload(dataset, tmp_path):
     from lerobot.configs import PreTrainedConfig
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+    from lerobot.policies.factory import get_policy_class
 
     log1 = _train(dataset, tmp_path / "stage1", "--policy.stage=1")
     assert "loss_wrench" in log1 and "expert_load_0" not in log1
@@ -79,14 +79,7 @@ def test_train_stage1_then_stage2_and_reload(dataset, tmp_path):
     policy_cls = get_policy_class(cfg.type)
     policy = policy_cls.from_pretrained(ckpt2)  # strict: every key must match; init_from is not re-run
     assert policy.load_report.missing == [] and policy.model.force_history_encoder is not None
-    pre, post = make_pre_post_processors(
-        cfg,
-        pretrained_path=ckpt2,
-        preprocessor_overrides={
-            "device_processor": {"device": "cpu"},
-            "rename_observations_processor": {"rename_map": {}},
-        },
-    )
+    pre, post = checkpoint_processors(ckpt2, cfg)
     ds = LeRobotDataset("local/ccvla_cli", root=dataset, video_backend="pyav")
     item = ds[5]
     obs = {k: v for k, v in item.items() if k.startswith("observation.")}

@@ -59,6 +59,7 @@ def _record_cmd(root: Path) -> list[str]:
 def _read_rrd(path: Path) -> tuple[dict[str, np.ndarray], dict[str, list[np.ndarray]]]:
     """Scalars by entity path (one value per row, in log order) and the images by entity path."""
     from rerun.experimental import RrdReader  # rerun-sdk >= 0.32 (pyproject)
+
     scalars: dict[str, list[tuple[int, float]]] = defaultdict(list)
     images: dict[str, list[np.ndarray]] = defaultdict(list)
     for chunk in RrdReader(path).stream():
