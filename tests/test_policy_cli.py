@@ -60,6 +60,8 @@ def test_train_stage1_then_stage2_and_reload(dataset, tmp_path):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.policies.factory import get_policy_class
 
+    import lerobot_ccvla.policies.ccvla  # noqa: F401  (registers the config type, as lerobot's plugin discovery)
+
     log1 = _train(dataset, tmp_path / "stage1", "--policy.stage=1")
     assert "loss_wrench" in log1 and "expert_load_0" not in log1
     ckpt1 = tmp_path / "stage1" / "checkpoints" / "last" / "pretrained_model"
