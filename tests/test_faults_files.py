@@ -174,18 +174,18 @@ def test_unknown_tokenizer_model_size_and_variant_name_the_choices():
         CCVLAConfig(variant="ccvla2")
 
 
-@pytest.mark.xfail(strict=True, reason="gap: an unknown Hub tokenizer (offline or misspelt) fails inside "
-                   "transformers with an error that names neither the tokenizer nor --policy.tokenizer_name; "
-                   "the fix belongs in processor_ccvla.py (not changed here)")  # fmt: skip
 def test_unknown_hub_tokenizer_names_itself():
     from lerobot_ccvla.policies.ccvla.configuration_ccvla import CCVLAConfig
     from lerobot_ccvla.policies.ccvla.processor_ccvla import make_ccvla_pre_post_processors
 
-    with pytest.raises(Exception, match="no-such-org/no-such-tokenizer"):
+    with pytest.raises(ValueError, match="no-such-org/no-such-tokenizer") as err:
         make_ccvla_pre_post_processors(
             CCVLAConfig(model_size="small", tokenizer_name="no-such-org/no-such-tokenizer"),
             dataset_stats=None,
         )
+    msg = str(err.value)
+    assert "--policy.tokenizer_name='no-such-org/no-such-tokenizer'" in msg and "'builtin:byt5'" in msg
+    assert "HF_HUB_OFFLINE is set" in msg  # the suite runs offline: say why a real name would fail too
 
 
 # ------------------------------------------------------------------------------ lerobot-record + faults

@@ -20,6 +20,7 @@ tens of sigmas (DESIGN §5). The history uses one mean/scale per axis, pooled ov
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -62,7 +63,20 @@ class CCVLATokenizerProcessorStep(TokenizerProcessorStep):
         if self.tokenizer is None and str(self.tokenizer_name).startswith("builtin:"):
             self.input_tokenizer = build_builtin_tokenizer(str(self.tokenizer_name))
             return
-        super().__post_init__()
+        try:
+            super().__post_init__()
+        except (OSError, ValueError) as e:  # transformers: not on the Hub, not cached offline, no tokenizer
+            if self.tokenizer is not None:
+                raise
+            offline = os.environ.get("HF_HUB_OFFLINE", "0") not in ("0", "", "false", "False")
+            cache = "HF_HUB_OFFLINE is set, so it must already be in the Hugging Face cache; " * offline
+            raise ValueError(
+                f"ccvla: cannot load the tokenizer --policy.tokenizer_name={self.tokenizer_name!r} "
+                f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else e!r}). "
+                + cache
+                + "check the name (a Hub repo id or a local folder with tokenizer files), or use "
+                f"{BUILTIN_TOKENIZERS[0]!r} (no files; the tiny preset's tokenizer)"
+            ) from e
 
 
 def _axis_floor(axis: str, force_floor: float, torque_floor: float) -> float:
