@@ -69,7 +69,9 @@ class CCVLATokenizerProcessorStep(TokenizerProcessorStep):
             if self.tokenizer is not None:
                 raise
             offline = os.environ.get("HF_HUB_OFFLINE", "0") not in ("0", "", "false", "False")
-            cache = "HF_HUB_OFFLINE is set, so it must already be in the Hugging Face cache; " * offline
+            cache = ""
+            if offline:
+                cache = "HF_HUB_OFFLINE is set, so it must already be in the Hugging Face cache; "
             raise ValueError(
                 f"ccvla: cannot load the tokenizer --policy.tokenizer_name={self.tokenizer_name!r} "
                 f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else e!r}). "
