@@ -138,7 +138,12 @@ def test_random_inputs_stay_bounded_and_consistent(mode, law, chunk, wrench_pool
             M = np.array(cfg.mass + cfg.inertia)
             zeta = np.array([cfg.zeta] * 3 + [cfg.zeta_rot] * 3)
             floor = np.array([cfg.d_min] * 3 + [cfg.d_min_rot] * 3)
-            np.testing.assert_allclose(out.damping, np.maximum(2 * zeta * np.sqrt(out.stiffness * M), floor))
+            # the contact-stiffness floor (translation only), bounded by its clamp of K_e at 1e6 N/m
+            contact = np.array([*c.admittance.contact_floor, 0.0, 0.0, 0.0])
+            cap = 2 * cfg.contact_damping_ratio * np.sqrt(1e6 * np.array(cfg.mass))
+            assert np.all(contact[:3] <= cap + 1e-9)
+            nominal = np.maximum(2 * zeta * np.sqrt(out.stiffness * M), floor)
+            np.testing.assert_allclose(out.damping, np.maximum(nominal, contact))
         if stopped:
             # after a trip the reference halts, then backs off along the trip's force direction only, at most
             # stop_backoff_m and never faster than the back-off speed; F_d = 0 and the orientation is held
