@@ -93,8 +93,8 @@ def _record_and_kill(
     """Start lerobot-record (5 episodes), wait on disk until ``finished`` episodes are saved in total and the
     next one has staged >= 3 frames (it is mid-episode), send ``sig``; return rc, log and what was seen.
 
-    ``snapshot``: copy ``root`` there just before the signal — the files a SIGKILL at that instant leaves
-    (SIGKILL flushes nothing: what is on disk then is all there is)."""
+    ``snapshot``: copy ``root`` there just before the signal, with the process stopped (SIGSTOP) — the files a
+    SIGKILL at that instant leaves (SIGKILL flushes nothing: what is on disk then is all there is)."""
     log_file = tmp / f"record_{sig}_{finished}_{durable}.log"
     with open(log_file, "w") as log:
         cmd = _record_cmd(root, 5, resume, durable)
@@ -105,10 +105,14 @@ def _record_and_kill(
                 assert p.poll() is None, f"lerobot-record exited early:\n{log_file.read_text()[-3000:]}"
                 assert time.monotonic() < deadline, "no finished episode on disk in time"
                 time.sleep(0.05)
+            # freeze it while the files are looked at and copied: the signal then lands mid-episode however
+            # slow the copy is (on a loaded machine the recording otherwise ran to its end first)
+            p.send_signal(signal.SIGSTOP)
             seen = _total_episodes(root)
             if snapshot is not None:
                 shutil.copytree(root, snapshot)
             p.send_signal(sig)
+            p.send_signal(signal.SIGCONT)
             rc = p.wait(timeout=TIMEOUT_S)
         finally:
             if p.poll() is None:
