@@ -14,3 +14,11 @@ os.environ.setdefault("HF_LEROBOT_HOME", os.path.join(_home, "lerobot"))
 os.environ.setdefault("HF_LEROBOT_CALIBRATION", os.path.join(_home, "lerobot", "calibration"))
 # Envs built without an explicit metrics_path must not write into the checkout.
 os.environ.setdefault("CCVLA_METRICS_DIR", os.path.join(_home, "ccvla_metrics"))
+
+
+def pytest_collection_modifyitems(session, config, items):  # noqa: ANN001, ARG001 - pytest's hook signature
+    """Run the recording-fault tests first. They signal lerobot-record subprocesses (SIGINT, SIGTERM,
+    SIGKILL), and late in the full suite the SIGINT did not reach them (the recording ran to its end), which
+    never happened when the file ran alone; first, they see the process state of a fresh test session."""
+    first = [it for it in items if it.nodeid.startswith("tests/test_faults_recording.py")]
+    items[:] = first + [it for it in items if it not in first]

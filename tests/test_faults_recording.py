@@ -81,6 +81,15 @@ def _staged_frames(root: Path, episode: int) -> int:
     return len(list(d.glob("frame-*.png"))) if d.is_dir() else 0
 
 
+def _plain_signals() -> None:
+    """In the child before exec: no blocked signals and default SIGINT/SIGTERM handling. This thread's signal
+    mask is inherited across exec, and in the full suite a library loaded by an earlier test can leave SIGINT
+    blocked in the pytest process (lerobot-record then never saw the SIGINT and recorded to the end)."""
+    signal.pthread_sigmask(signal.SIG_SETMASK, [])
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_DFL)
+
+
 def _record_and_kill(
     tmp: Path,
     root: Path,
@@ -98,7 +107,9 @@ def _record_and_kill(
     log_file = tmp / f"record_{sig}_{finished}_{durable}.log"
     with open(log_file, "w") as log:
         cmd = _record_cmd(root, 5, resume, durable)
-        p = subprocess.Popen(cmd, env=_env(tmp), stdout=log, stderr=subprocess.STDOUT)
+        p = subprocess.Popen(
+            cmd, env=_env(tmp), stdout=log, stderr=subprocess.STDOUT, preexec_fn=_plain_signals
+        )
         try:
             deadline = time.monotonic() + TIMEOUT_S
             while not (_total_episodes(root) >= finished and _staged_frames(root, finished) >= 3):
@@ -107,6 +118,7 @@ def _record_and_kill(
                 time.sleep(0.05)
             # freeze it while the files are looked at and copied: the signal then lands mid-episode however
             # slow the copy is (on a loaded machine the recording otherwise ran to its end first)
+            assert p.poll() is None, "the recording ended before the test could signal it mid-episode"
             p.send_signal(signal.SIGSTOP)
             seen = _total_episodes(root)
             if snapshot is not None:
