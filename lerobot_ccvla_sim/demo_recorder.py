@@ -11,11 +11,22 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from lerobot_ccvla.deploy.recording import dataset_features
+
+__all__ = [
+    "EpisodeRecorder",
+    "EpisodeResult",
+    "dataset_features",
+    "feature_signature",
+    "robot_config",
+    "task_description",
+]
+
 if TYPE_CHECKING:
     from lerobot.datasets import LeRobotDataset
 
     from lerobot_ccvla_sim.generate_demos import GenerateConfig
-    from lerobot_ccvla_sim.robot import CCVLAUR5eSim, CCVLAUR5eSimConfig
+    from lerobot_ccvla_sim.robot import CCVLAUR5eSimConfig
 
 
 @dataclass
@@ -51,28 +62,6 @@ def robot_config(cfg: GenerateConfig, channel: str) -> CCVLAUR5eSimConfig:
         episode_signal="none",
         channel=channel,
         **cfg.extra,
-    )
-
-
-def dataset_features(robot: CCVLAUR5eSim, use_videos: bool = True) -> dict[str, dict]:
-    """Dataset features of ``robot`` exactly as lerobot-record builds them (default processors; cameras as
-    video, or as images with ``use_videos=False`` = ``--dataset.video=false``)."""
-    from lerobot.datasets import aggregate_pipeline_dataset_features, create_initial_features
-    from lerobot.processor import make_default_processors
-    from lerobot.utils.feature_utils import combine_feature_dicts
-
-    teleop_action_processor, _, robot_observation_processor = make_default_processors()
-    return combine_feature_dicts(
-        aggregate_pipeline_dataset_features(
-            pipeline=teleop_action_processor,
-            initial_features=create_initial_features(action=robot.action_features),
-            use_videos=use_videos,
-        ),
-        aggregate_pipeline_dataset_features(
-            pipeline=robot_observation_processor,
-            initial_features=create_initial_features(observation=robot.observation_features),
-            use_videos=use_videos,
-        ),
     )
 
 

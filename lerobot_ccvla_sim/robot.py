@@ -297,11 +297,14 @@ class CCVLAUR5eSim(Robot):
         """Episode ``index``'s generator; the session splits it into scene, operator and sensor streams."""
         return np.random.default_rng([self.config.seed, int(index)])
 
-    def reset_scene(self, index: int) -> None:
-        """Load a fresh randomised scene for episode ``index`` with the arm at the task's start pose."""
+    def reset_scene(self, index: int, *, eval_seed: int | None = None) -> None:
+        """Load a fresh randomised scene for episode ``index`` with the arm at the task's start pose.
+
+        ``eval_seed``: load instead the scene the gym env loads on ``reset(seed=eval_seed)``, i.e. the one
+        ``lerobot-eval --seed=S`` gives its episode ``eval_seed - S`` (to compare a rollout with an eval)."""
         s = self._require()
         s.controller = self._vgacc
-        s.reset(self.episode_rng(index))
+        s.reset(self.episode_rng(index) if eval_seed is None else np.random.default_rng(int(eval_seed)))
         self.scene_index = int(index)
         self._hold = s.hold_action()
         self._stop_logged = False

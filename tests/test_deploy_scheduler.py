@@ -135,3 +135,31 @@ def test_bad_chunks_and_configs_are_refused():
         sched.reset(np.full(13, np.inf))
     fresh = ChunkScheduler(SchedulerConfig(fps=FPS))
     assert fresh.action(0) == (None, True)  # nothing planned, nothing to hold: the caller decides
+
+
+@pytest.mark.parametrize("replan, spacing", [(10, 7), (None, 37)])
+def test_replans_at_the_policys_n_action_steps_with_the_tail_kept_as_a_buffer(replan, spacing):
+    """Latency 2 steps, margin 1, 40-action chunks: with ``replan_steps=10`` (the policy's n_action_steps) a
+    request leaves 10 - 2 - 1 = 7 steps after the previous observation, as lerobot-eval's replanning rate
+    less the latency; without, only near the chunk's end."""
+    sched = ChunkScheduler(SchedulerConfig(fps=FPS, blend_steps=0, latency_init_s=0.2, replan_steps=replan))
+    sched.reset(trajectory(0))
+    pending, requests = [], []
+    for s in range(120):
+        for obs in [o for o in pending if o + 2 == s]:
+            sched.on_chunk(np.stack([trajectory(obs + i) for i in range(40)]), obs, s, 0.2)
+            pending.remove(obs)
+        if sched.should_request(s):
+            sched.on_request(s)
+            pending.append(s)
+            requests.append(s)
+        a, starved = sched.action(s)
+        assert s < 2 or not starved
+        if s >= 2:
+            np.testing.assert_allclose(a, trajectory(s))
+    assert np.all(np.diff(requests) == spacing), requests
+
+
+def test_replan_steps_must_be_positive():
+    with pytest.raises(ValueError, match="replan_steps=0"):
+        SchedulerConfig(fps=FPS, replan_steps=0)

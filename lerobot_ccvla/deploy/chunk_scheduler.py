@@ -5,9 +5,12 @@ VG-ACC runs at 500 Hz underneath. :class:`ChunkScheduler` decides, per control s
 step at which an observation was taken or an action is sent):
 
 * **when to ask** for the next chunk (:meth:`should_request`): as soon as the current plan has at most
-  ``latency + request_margin_steps`` steps left, ``latency`` being the measured per-chunk latency (an
-  exponential average, in steps). With one request in flight at a time the plan then never runs dry as long
-  as a chunk lasts at least twice the latency (a request can only leave once the previous chunk is in);
+  ``latency + request_margin_steps`` steps left before its replanning point, ``latency`` being the measured
+  per-chunk latency (an exponential average, in steps). The replanning point is ``replan_steps`` actions
+  after the chunk's observation (the policy's ``n_action_steps``, the rate ``lerobot-eval`` replans at) or the
+  chunk's end; the actions after it stay planned, a buffer against a late answer. With one request in flight
+  at a time the plan never runs dry as long as a chunk lasts at least twice the latency (a request can only
+  leave once the previous chunk is in);
 * **what to send** (:meth:`action`): a chunk computed from the observation of step ``s_obs`` holds the actions
   for steps ``s_obs, s_obs + 1, …``; when it arrives at step ``s_arr`` its stale head (steps before
   ``s_arr``) is dropped and its first ``blend_steps`` actions are cross-faded with the previous plan, so a new
@@ -41,9 +44,12 @@ class SchedulerConfig:
     latency_init_s: float = 0.5  # latency estimate before the first chunk has arrived (s)
     latency_ema: float = 0.3  # weight of a new latency measurement in the estimate
     hold_ramp_s: float = 0.5  # starved: the feed-forward wrench ramps to zero over this (s)
+    replan_steps: int | None = None  # replan this many actions after a chunk's observation (None: its end)
 
     def __post_init__(self) -> None:
         bad = []
+        if self.replan_steps is not None and self.replan_steps < 1:
+            bad.append(f"replan_steps={self.replan_steps} must be >= 1 (or None: replan at a chunk's end)")
         if not (self.fps > 0 and np.isfinite(self.fps)):
             bad.append(f"fps={self.fps} must be > 0")
         if self.blend_steps < 0 or self.request_margin_steps < 0:
@@ -81,6 +87,7 @@ class ChunkScheduler:
         first step must come from a chunk)."""
         self._plan: np.ndarray | None = None  # (n, 13) actions for steps _start, _start + 1, …
         self._start = 0
+        self._replan_at: int | None = None  # step from which the current plan should be replaced
         self._last = None if hold_action is None else self._check_action(hold_action)
         self._starved_since: int | None = None
         self._hold_wrench = None if self._last is None else self._last[schema.WRENCH_SLICE].copy()
@@ -99,7 +106,10 @@ class ChunkScheduler:
         """True when a chunk should be requested now, from the observation of ``step``."""
         if self._in_flight is not None:
             return False
-        return self.remaining(step) <= self.latency_steps + self.config.request_margin_steps
+        left = self.remaining(step)
+        if self._replan_at is not None:
+            left = min(left, max(0, self._replan_at - step))
+        return left <= self.latency_steps + self.config.request_margin_steps
 
     def on_request(self, step: int) -> None:
         """A request was sent with the observation of ``step``."""
@@ -141,6 +151,8 @@ class ChunkScheduler:
             w = (j + 1) / (cfg.blend_steps + 1)
             blended[j] = (1.0 - w) * prev + w * new[j]
         self._plan, self._start = blended, int(arrival_step)
+        if cfg.replan_steps is not None:
+            self._replan_at = int(obs_step) + cfg.replan_steps
 
     # ---- actions -------------------------------------------------------------------------------
     def _planned(self, step: int) -> np.ndarray | None:

@@ -1,13 +1,15 @@
-"""A policy that infers chunks off the control thread: :class:`LocalPolicyWorker`.
+"""Policies that infer chunks off the control thread: :class:`LocalPolicyWorker` (a thread in this process)
+and :class:`RemotePolicyWorker` (a ``ccvla-policy-server`` over :mod:`.wire`).
 
-The control loop submits the observation of step ``s`` and keeps going; the worker thread runs lerobot's
-observation preparation, the checkpoint's preprocessor, ``predict_action_chunk`` and the postprocessor, and
-hands back the whole ``(T, 13)`` chunk with its latency. A failing policy is reported through :meth:`poll`
-(the scheduler then holds), never raised into the control loop.
+The control loop submits the observation of step ``s`` and keeps going; the worker's thread computes the
+whole ``(T, 13)`` chunk and hands it back with its latency (submit to ready). A failing policy, an error
+reply or a dead server is reported through :meth:`poll` (the scheduler then holds), never raised into the
+control loop.
 """
 
 from __future__ import annotations
 
+import json
 import queue
 import threading
 import time
@@ -16,7 +18,11 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["ChunkResult", "LocalPolicyWorker"]
+from lerobot_ccvla import schema
+from lerobot_ccvla.deploy import wire
+from lerobot_ccvla.deploy.policy_runner import PolicyRunner
+
+__all__ = ["ChunkResult", "LocalPolicyWorker", "RemotePolicyWorker"]
 
 
 @dataclass
@@ -30,32 +36,28 @@ class ChunkResult:
     error: str | None = None
 
 
-class LocalPolicyWorker:
-    """Run ``policy`` in a background thread, one request at a time.
+class _ThreadedWorker:
+    """One request at a time in a background thread; subclasses implement :meth:`infer`.
 
-    ``frame`` dicts are lerobot dataset frames of one observation (``observation.state`` (N,) float32,
-    ``observation.images.<cam>`` (H, W, 3) uint8), as ``lerobot.utils.feature_utils.build_dataset_frame``
-    makes them. ``extra_delay_s`` adds latency to every chunk (to measure what latency does to a task).
+    ``frame`` dicts are lerobot dataset frames of one observation (see :class:`PolicyRunner`).
+    ``extra_delay_s`` adds latency to every chunk (to measure what latency does to a task).
     """
 
-    def __init__(
-        self,
-        policy: Any,
-        preprocessor: Any,
-        postprocessor: Any,
-        task: str,
-        robot_type: str = "",
-        extra_delay_s: float = 0.0,
-    ) -> None:
+    def __init__(self, task: str, extra_delay_s: float = 0.0) -> None:
         if extra_delay_s < 0:
             raise ValueError(f"extra_delay_s must be >= 0, got {extra_delay_s}")
-        self.policy, self.pre, self.post = policy, preprocessor, postprocessor
-        self.task, self.robot_type, self.extra_delay_s = task, robot_type, float(extra_delay_s)
+        self.task, self.extra_delay_s = task, float(extra_delay_s)
         self._requests: queue.Queue = queue.Queue(maxsize=1)
         self._results: queue.Queue = queue.Queue()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="ccvla-policy", daemon=True)
         self._thread.start()
+
+    def infer(self, frame: dict[str, Any]) -> np.ndarray:
+        raise NotImplementedError
+
+    def _infer_at(self, frame: dict[str, Any], obs_step: int) -> np.ndarray:
+        return self.infer(frame)
 
     def submit(self, frame: dict[str, Any], obs_step: int) -> None:
         """Queue one request (the scheduler keeps at most one in flight)."""
@@ -69,25 +71,12 @@ class LocalPolicyWorker:
             return None
 
     def alive(self) -> bool:
+        """Whether a request submitted now can be answered."""
         return self._thread.is_alive()
 
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=5.0)
-
-    def infer(self, frame: dict[str, Any]) -> np.ndarray:
-        """One chunk ``(T, 13)`` (float64, the robot's units) for ``frame``, in the calling thread."""
-        import torch
-        from lerobot.policies.utils import prepare_observation_for_inference
-
-        obs = {k: np.asarray(v) for k, v in frame.items()}
-        device = torch.device(getattr(self.policy.config, "device", "cpu") or "cpu")
-        with torch.inference_mode():
-            batch = prepare_observation_for_inference(obs, device, self.task, self.robot_type)
-            batch = self.pre(batch)
-            chunk = self.policy.predict_action_chunk(batch)
-            chunk = self.post(chunk)
-        return chunk[0].detach().cpu().double().numpy()
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -96,7 +85,7 @@ class LocalPolicyWorker:
             except queue.Empty:
                 continue
             try:
-                chunk = self.infer(frame)
+                chunk = self._infer_at(frame, step)
                 wait = self.extra_delay_s - (time.perf_counter() - t0)
                 if wait > 0 and self._stop.wait(wait):
                     return
@@ -105,3 +94,111 @@ class LocalPolicyWorker:
                 self._results.put(
                     ChunkResult(None, step, time.perf_counter() - t0, f"{type(e).__name__}: {e}")
                 )
+
+
+class LocalPolicyWorker(_ThreadedWorker):
+    """Run a :class:`PolicyRunner` in a thread of this process."""
+
+    def __init__(self, runner: PolicyRunner, task: str, extra_delay_s: float = 0.0) -> None:
+        self.runner = runner
+        self.n_action_steps = runner.n_action_steps
+        super().__init__(task, extra_delay_s)
+
+    def infer(self, frame: dict[str, Any]) -> np.ndarray:
+        """One chunk ``(T, 13)`` (float64, the robot's units) for ``frame``, in the calling thread."""
+        return self.runner.infer(frame, self.task)
+
+
+class RemotePolicyWorker(_ThreadedWorker):
+    """Ask a ``ccvla-policy-server`` at ``url`` (``ws://host:port``) for chunks.
+
+    Connects at construction (raises ``ConnectionError`` if the server is not there, or ``ValueError`` if it
+    refuses the hello). A lost connection fails the request in flight; the next request reconnects, at most
+    once every ``reconnect_s`` (meanwhile :meth:`alive` is False, so the loop holds instead of asking).
+    """
+
+    def __init__(
+        self,
+        url: str,
+        task: str,
+        robot_type: str = "",
+        extra_delay_s: float = 0.0,
+        timeout_s: float = 10.0,
+        reconnect_s: float = 1.0,
+        max_message_bytes: int = 64 << 20,
+    ) -> None:
+        self.task = task
+        self.url, self.robot_type, self.timeout_s, self.reconnect_s = url, robot_type, timeout_s, reconnect_s
+        self.max_message_bytes = max_message_bytes
+        self._ws: Any = None
+        self._down_since: float | None = None
+        self.ready: dict[str, str] = {}
+        try:
+            self._connect()
+        except OSError as e:
+            raise ConnectionError(f"no ccvla-policy-server at {url}: {e}") from None
+        self.n_action_steps = int(self.ready.get("n_action_steps", "0")) or None
+        self.features = json.loads(self.ready.get("features", "{}"))
+        super().__init__(task, extra_delay_s)
+
+    def _connect(self) -> None:
+        from websockets.sync.client import connect
+
+        # entered by hand (websockets >= 17.1 wants a context); _drop()/close() end it
+        ws = connect(self.url, open_timeout=self.timeout_s, max_size=self.max_message_bytes).__enter__()
+        ws.send(wire.encode("hello", protocol=wire.PROTOCOL, task=self.task, robot_type=self.robot_type))
+        kind, meta, _ = wire.decode(ws.recv(timeout=self.timeout_s))
+        if kind != "ready":
+            ws.close()
+            raise ValueError(f"the policy server refused the hello: {meta.get('message', kind)}")
+        self._ws, self.ready, self._down_since = ws, meta, None
+
+    def alive(self) -> bool:
+        if not super().alive():
+            return False
+        return self._down_since is None or time.monotonic() - self._down_since >= self.reconnect_s
+
+    def close(self) -> None:
+        super().close()
+        if self._ws is not None:
+            self._ws.close()
+
+    def infer(self, frame: dict[str, Any]) -> np.ndarray:
+        """One chunk ``(T, 13)`` for ``frame`` from the server, in the calling thread."""
+        return self._infer_at(frame, -1)
+
+    def _infer_at(self, frame: dict[str, Any], obs_step: int) -> np.ndarray:
+        try:
+            if self._ws is None:
+                self._connect()
+            self._ws.send(
+                wire.encode("infer", {k: np.asarray(v) for k, v in frame.items()}, obs_step=obs_step)
+            )
+            kind, meta, tensors = wire.decode(self._ws.recv(timeout=self.timeout_s))
+        except (OSError, TimeoutError, EOFError) as e:
+            self._drop()
+            raise ConnectionError(f"policy server {self.url}: {type(e).__name__}: {e}") from None
+        except Exception as e:
+            from websockets.exceptions import ConnectionClosed
+
+            if isinstance(e, ConnectionClosed):
+                self._drop()
+                raise ConnectionError(f"policy server {self.url} closed the connection ({e})") from None
+            raise
+        if kind == "error":
+            raise RuntimeError(f"policy server: {meta.get('message', '?')}")
+        if meta.get("obs_step") != str(obs_step):
+            self._drop()  # a reply to another request: never use it; a fresh connection resynchronises
+            raise wire.ProtocolError(f"reply for obs_step {meta.get('obs_step')}, expected {obs_step}")
+        chunk = tensors.get("action")
+        if kind != "chunk" or chunk is None or chunk.ndim != 2 or chunk.shape[1] != schema.ACTION_DIM:
+            raise wire.ProtocolError(f"unexpected reply {kind!r} with tensors {sorted(tensors)}")
+        return chunk.astype(np.float64)
+
+    def _drop(self) -> None:
+        if self._ws is not None:
+            try:
+                self._ws.close()
+            except Exception:  # noqa: BLE001 - already broken
+                pass
+        self._ws, self._down_since = None, time.monotonic()
