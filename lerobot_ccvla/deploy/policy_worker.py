@@ -50,6 +50,7 @@ class _ThreadedWorker:
         self._requests: queue.Queue = queue.Queue(maxsize=1)
         self._results: queue.Queue = queue.Queue()
         self._stop = threading.Event()
+        self._generation = 0  # bumped by new_episode(): answers to older requests are dropped
         self._thread = threading.Thread(target=self._run, name="ccvla-policy", daemon=True)
         self._thread.start()
 
@@ -59,16 +60,37 @@ class _ThreadedWorker:
     def _infer_at(self, frame: dict[str, Any], obs_step: int) -> np.ndarray:
         return self.infer(frame)
 
+    def new_episode(self) -> None:
+        """Forget requests made so far: one not started is dropped, an answer to one in flight is never
+        returned."""
+        self._generation += 1
+        self._take_queued()
+
     def submit(self, frame: dict[str, Any], obs_step: int) -> None:
-        """Queue one request (the scheduler keeps at most one in flight)."""
-        self._requests.put_nowait((dict(frame), int(obs_step), time.perf_counter()))
+        """Queue one request; one queued and not yet started is replaced (the newer observation wins)."""
+        item = (dict(frame), int(obs_step), time.perf_counter(), self._generation)
+        while True:
+            try:
+                self._requests.put_nowait(item)
+                return
+            except queue.Full:
+                self._take_queued()
+
+    def _take_queued(self) -> None:
+        try:
+            self._requests.get_nowait()
+        except queue.Empty:
+            pass
 
     def poll(self) -> ChunkResult | None:
-        """The next finished answer, or None."""
-        try:
-            return self._results.get_nowait()
-        except queue.Empty:
-            return None
+        """The next finished answer to a request of this episode, or None."""
+        while True:
+            try:
+                generation, result = self._results.get_nowait()
+            except queue.Empty:
+                return None
+            if generation == self._generation:
+                return result
 
     def alive(self) -> bool:
         """Whether a request submitted now can be answered."""
@@ -81,7 +103,7 @@ class _ThreadedWorker:
     def _run(self) -> None:
         while not self._stop.is_set():
             try:
-                frame, step, t0 = self._requests.get(timeout=0.05)
+                frame, step, t0, generation = self._requests.get(timeout=0.05)
             except queue.Empty:
                 continue
             try:
@@ -89,11 +111,10 @@ class _ThreadedWorker:
                 wait = self.extra_delay_s - (time.perf_counter() - t0)
                 if wait > 0 and self._stop.wait(wait):
                     return
-                self._results.put(ChunkResult(chunk, step, time.perf_counter() - t0))
+                self._results.put((generation, ChunkResult(chunk, step, time.perf_counter() - t0)))
             except Exception as e:  # noqa: BLE001 - reported to the loop, which holds the robot
-                self._results.put(
-                    ChunkResult(None, step, time.perf_counter() - t0, f"{type(e).__name__}: {e}")
-                )
+                error = f"{type(e).__name__}: {e}"
+                self._results.put((generation, ChunkResult(None, step, time.perf_counter() - t0, error)))
 
 
 class LocalPolicyWorker(_ThreadedWorker):

@@ -132,6 +132,7 @@ def run_episode(
     )
     session = getattr(robot, "session", None)
     period, n_steps, errors = 1.0 / fps, episode_steps(robot, cfg, fps), []
+    worker.new_episode()  # a chunk still in flight from the last episode is for another scene
     obs = robot.get_observation()
     sched.reset(_hold_action(obs))
     t_next = time.perf_counter()
