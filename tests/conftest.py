@@ -22,3 +22,15 @@ def pytest_collection_modifyitems(session, config, items):  # noqa: ANN001, ARG0
     never happened when the file ran alone; first, they see the process state of a fresh test session."""
     first = [it for it in items if it.nodeid.startswith("tests/test_faults_recording.py")]
     items[:] = first + [it for it in items if it not in first]
+
+
+import pytest  # noqa: E402 - after the environment above
+
+
+@pytest.fixture(scope="session")
+def trained_ccvla(tmp_path_factory):
+    """A small CC-VLA checkpoint trained by ``lerobot-train`` (3 steps, chunk 8, n_action_steps 4), once per
+    session, for the deployment tests."""
+    from policy_data import train_checkpoint
+
+    return train_checkpoint(tmp_path_factory.mktemp("trained_ccvla"))

@@ -7,6 +7,7 @@ Schema: ``observation.images.{front,wrist}`` (HWC uint8), ``observation.state`` 
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -216,3 +217,23 @@ def checkpoint_processors(pretrained: Path | str, config: Any) -> tuple[Any, Any
             "rename_observations_processor": {"rename_map": {}},
         },
     )
+
+
+def train_checkpoint(out: Path, *, steps: int = 3, chunk: int = 8, n_action_steps: int = 4) -> Path:
+    """A small CC-VLA trained by ``lerobot-train`` (stage II, tiny, ``steps`` updates) on a dataset written
+    here (2 episodes, 32² cameras, history 10: the sim robot's defaults); returns its checkpoint dir."""
+    import subprocess
+    import sys
+
+    data = write_dataset(out / "data", n_episodes=2, n_frames=16, image_size=32)
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "OMP_NUM_THREADS": "2"}
+    cmd = [str(Path(sys.executable).parent / "lerobot-train"), "--policy.type=ccvla",
+           "--policy.model_size=tiny", "--policy.device=cpu", "--policy.push_to_hub=false",
+           "--policy.stage=2",
+           f"--policy.chunk_size={chunk}", f"--policy.n_action_steps={n_action_steps}",
+           "--dataset.repo_id=local/ccvla_test", f"--dataset.root={data}", "--dataset.video_backend=pyav",
+           f"--steps={steps}", "--batch_size=4", "--num_workers=0", f"--save_freq={steps}",
+           "--wandb.enable=false", f"--output_dir={out / 'train'}"]  # fmt: skip
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, (proc.stdout + proc.stderr)[-4000:]
+    return out / "train" / "checkpoints" / "last" / "pretrained_model"

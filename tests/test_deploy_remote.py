@@ -15,7 +15,6 @@ import time
 
 import numpy as np
 import pytest
-from policy_data import tiny_policy
 from safetensors.numpy import save as st_save
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
@@ -39,9 +38,14 @@ def good_frame(rng: np.random.Generator) -> dict[str, np.ndarray]:
 
 
 @pytest.fixture(scope="module")
-def server():
-    policy, pre, post = tiny_policy(10, image_size=16, chunk=8, stage=2)
-    srv = PolicyServer(PolicyRunner(policy, pre, post), "127.0.0.1", 0, max_request_bytes=LIMIT)
+def server(trained_ccvla):
+    from lerobot.configs.policies import PreTrainedConfig
+
+    import lerobot_ccvla.policies.ccvla  # noqa: F401 - registers the config type, as plugin discovery does
+
+    cfg = PreTrainedConfig.from_pretrained(trained_ccvla)
+    cfg.pretrained_path = trained_ccvla
+    srv = PolicyServer(PolicyRunner.from_pretrained(cfg), "127.0.0.1", 0, max_request_bytes=LIMIT)
     thread = threading.Thread(target=srv.serve_forever, daemon=True)
     thread.start()
     yield srv
@@ -84,7 +88,7 @@ def test_server_answers_bad_requests_with_an_error_and_keeps_serving(server):
         for data, expect in cases:
             kind, meta, tensors = ask(ws, data)
             if expect is None:
-                assert kind == "ready" and meta["chunk_size"] == "8" and meta["n_action_steps"] == "8"
+                assert kind == "ready" and meta["chunk_size"] == "8" and meta["n_action_steps"] == "4"
                 assert set(json.loads(meta["features"])) == set(good_frame(rng))
                 continue
             assert kind == "error" and expect in meta["message"], (expect, meta)
@@ -106,7 +110,7 @@ def test_server_answers_bad_requests_with_an_error_and_keeps_serving(server):
     # ... and the server goes on serving new connections
     worker = RemotePolicyWorker(server.url, TASK)
     try:
-        assert worker.n_action_steps == 8
+        assert worker.n_action_steps == 4
         chunk = worker.infer(good_frame(rng))
         assert chunk.shape == (8, 13) and chunk.dtype == np.float64
     finally:
@@ -124,11 +128,8 @@ def test_a_missing_server_is_a_clear_connection_error():
 ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl", "OMP_NUM_THREADS": "1"}
 
 
-def test_remote_rollout_over_loopback_holds_safely_when_the_server_is_killed(tmp_path):
-    ckpt = tmp_path / "ckpt"
-    policy, pre, post = tiny_policy(10, image_size=16, chunk=8, stage=2)
-    for part in (policy, pre, post):
-        part.save_pretrained(ckpt)
+def test_remote_rollout_over_loopback_holds_safely_when_the_server_is_killed(tmp_path, trained_ccvla):
+    ckpt = trained_ccvla
     server_log = tmp_path / "server.log"
     with open(server_log, "w") as err:
         server = subprocess.Popen(

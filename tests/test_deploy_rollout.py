@@ -10,18 +10,13 @@ import subprocess
 import sys
 
 import pytest
-from policy_data import tiny_policy
 
 TASK = "press the red emergency stop button until it clicks, then pull back"
 
 
 @pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    out = tmp_path_factory.mktemp("ckpt")
-    policy, pre, post = tiny_policy(10, image_size=16, chunk=8, stage=2)
-    for part in (policy, pre, post):
-        part.save_pretrained(out)
-    return out
+def checkpoint(trained_ccvla):
+    return trained_ccvla  # lerobot-train's checkpoint: chunk 8, n_action_steps 4
 
 
 def _rollout(tmp_path, checkpoint, *extra: str) -> tuple[int, str, list[dict]]:

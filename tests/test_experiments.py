@@ -61,9 +61,9 @@ def _cell_dir(root: Path, method: str, cond: str, rows: list[dict], pc: float | 
 
 def test_result_table_counts_success_stops_and_force_error(tmp_path):
     rows = [
-        {"seed": s, "success": 1.0, "protective_stop": 0.0, "force_tracking_error": 0.04} for s in (1, 2, 3)
+        {"seed": s, "success": 1.0, "protective_stop": 0.0, "force_tracking_error": 4.0} for s in (1, 2, 3)
     ]
-    rows += [{"seed": 4, "success": 0.0, "protective_stop": 1.0, "force_tracking_error": 0.10}]
+    rows += [{"seed": 4, "success": 0.0, "protective_stop": 1.0, "force_tracking_error": 10.0}]
     rows += [{"seed": None, "success": 0.0, "protective_stop": 1.0}]  # a vector env's autoreset episode
     rows += [{"seed": 2, "success": 0.0, "protective_stop": 1.0}]  # a repeated seed
     _cell_dir(tmp_path, "ccvla", "wb_base", rows, pc=75.0)
@@ -147,3 +147,38 @@ def test_routing_ablation_pairs_each_frame_under_both_instructions_and_scores_ro
     assert set(s["loss"]) == {orig["task"], ra.HOVER_TASK} and s["n_frames"][ra.HOVER_TASK] == 12
     assert 0.0 <= s["topk_differs_between_instructions"] <= 1.0
     assert (tmp_path / "score.json").exists()
+
+
+def test_latency_plan_runs_ccvla_rollout_on_eval_seeds_and_tables_it_against_lerobot_eval(tmp_path):
+    import argparse
+
+    from lerobot_ccvla_sim.experiments import latency
+
+    args = argparse.Namespace(
+        work_dir=tmp_path, policy_path="ckpt", task="wb_base", physics_variation="hidden", history_len=10,
+        history_period_s=0.1, episodes=4, seed=1000, eval_metrics=str(tmp_path / "eval.jsonl"),
+    )  # fmt: skip
+    step = latency.rollout_step(args, 0.3)
+    assert step.name == "delay_300ms" and "--extra_delay_s=0.3" in step.cmd and "--seed=1000" in step.cmd
+    assert "--robot.physics_variation=hidden" in step.cmd and "--episodes=4" in step.cmd
+    # lerobot-eval rows: seeds 1000-1005 (two beyond the rollout's four) plus an autoreset row (seed None)
+    ev = [
+        {"seed": 1000 + i, "success": i % 2, "protective_stop": 0, "force_tracking_error": 10.0}
+        for i in range(6)
+    ]
+    ev.append({"seed": None, "success": 1})
+    (tmp_path / "eval.jsonl").write_text("\n".join(json.dumps(r) for r in ev))
+    out = tmp_path / "delay_300ms"
+    out.mkdir()
+    rows = [{"seed": 1000 + i, "success": i == 0, "protective_stop": i == 3, "force_tracking_error": 20.0,
+             "latency_s_median": 0.35 + 0.01 * i, "starved_steps": 2} for i in range(4)]  # fmt: skip
+    (out / "rollout.jsonl").write_text("\n".join(json.dumps(r) for r in rows))
+    text = latency.table(args, [0.0, 0.3])
+    lines = [x for x in text.splitlines() if x.startswith("| ")][1:]  # below the header
+    same, allseeds, rollout = lines  # no 0 ms row: that step has not run
+    assert same.startswith("| lerobot-eval (step-locked), same seeds | 50 [") and same.endswith("| 4 |")
+    assert "all 6 seeds" in allseeds and allseeds.endswith("| 6 |")
+    assert (
+        rollout.startswith("| ccvla-rollout, +300 ms | 25 [")
+        and "| 25 % | 20.0 % | 370 ms | 2.0 | 4 |" in rollout
+    )

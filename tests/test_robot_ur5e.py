@@ -501,3 +501,45 @@ def test_shared_teleop_drives_the_real_robot_type(box):
         r.get_observation()
         with pytest.raises(RuntimeError, match="needs the simulator"):
             scripted.get_action()
+
+
+# ---------------------------------------------------------------------------------------- the slow-fast loop
+def test_ccvla_rollout_loop_drives_the_ur5e_and_holds_when_the_policy_dies(box):
+    """``ccvla-rollout``'s episode loop on ``ccvla_ur5e``: chunks from a policy thread move the arm (VG-ACC in
+    the 500 Hz thread underneath); once the policy raises, the loop holds, and nothing faults."""
+    from types import SimpleNamespace
+
+    from lerobot.utils.constants import OBS_STR
+    from lerobot.utils.feature_utils import hw_to_dataset_features
+
+    from lerobot_ccvla.deploy.policy_worker import LocalPolicyWorker
+    from lerobot_ccvla.deploy.rollout import run_episode
+
+    class RisingPolicy:  # 8-action chunks that raise the TCP 1 mm per step; dead after 4 chunks
+        n_action_steps = 4
+        calls = 0
+
+        def infer(self, frame, task):
+            self.calls += 1
+            if self.calls > 4:
+                raise RuntimeError("policy died")
+            a = np.zeros((8, 13))
+            a[:, :7] = frame["observation.state"][:7]
+            a[:, 2] += 0.001 * np.arange(1, 9)
+            return a
+
+    cfg = SimpleNamespace(replan_steps=None, blend_steps=3, hold_ramp_s=0.5, episode_time_s=3.0)
+    with _connected(box) as robot:
+        z0 = robot.get_observation()["tcp.z"]
+        features = hw_to_dataset_features(robot.observation_features, OBS_STR, use_video=False)
+        worker = LocalPolicyWorker(RisingPolicy(), "lift")
+        try:
+            out = run_episode(robot, worker, features, cfg, robot.config.fps)
+        finally:
+            worker.close()
+        z1 = robot.get_observation()["tcp.z"]
+        assert robot.fault is None
+    assert out["steps"] == 30 and out["chunks"] == 4 and out["policy_errors"] >= 1
+    assert "policy died" in out["first_error"] and out["starved_steps"] >= 10
+    assert out["protective_stop"] is False and out["fault"] is None
+    assert z1 - z0 > 0.008  # four chunks of 4 executed steps at +1 mm each (plus the buffered tail)

@@ -27,7 +27,6 @@ for ``episode_time_s``.
 """
 
 import json
-import logging
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,8 +42,6 @@ from lerobot_ccvla.deploy.chunk_scheduler import ChunkScheduler, SchedulerConfig
 from lerobot_ccvla.deploy.policy_runner import PolicyRunner
 from lerobot_ccvla.deploy.policy_worker import LocalPolicyWorker, RemotePolicyWorker
 from lerobot_ccvla.deploy.recording import RolloutDatasetConfig, RolloutRecorder
-
-logger = logging.getLogger(__name__)
 
 REAL_ROBOT_EPISODE_S = 20.0  # episode length on a robot without a task time limit
 
@@ -131,6 +128,8 @@ def run_episode(
         )
     )
     session = getattr(robot, "session", None)
+    if not (hasattr(session, "succeeded") and hasattr(session, "metrics")):
+        session = None  # not a sim session (the UR5e's is a teleop view): no success or task metrics
     period, n_steps, errors = 1.0 / fps, episode_steps(robot, cfg, fps), []
     worker.new_episode()  # a chunk still in flight from the last episode is for another scene
     obs = robot.get_observation()
@@ -158,6 +157,8 @@ def run_episode(
             recorder.add(obs, sent)
         if session is not None and (session.succeeded or session.protective_stop):
             break
+        if session is None and getattr(robot, "fault", None):  # the UR5e's protective stop, a lost link
+            break
         t_next += period
         lag = t_next - time.perf_counter()
         if lag < 0:
@@ -174,10 +175,13 @@ def run_episode(
         "overrun_steps": overruns,
         "policy_errors": len(errors),
         "first_error": errors[0] if errors else None,
+        "fault": getattr(robot, "fault", None),
     }
-    if session is not None:
-        out.update({k: float(v) for k, v in session.metrics().items()})
+    if session is not None:  # NaN (a metric that does not apply, e.g. no latch) is written as null
+        out.update({k: (float(v) if np.isfinite(v) else None) for k, v in session.metrics().items()})
         out.update(success=bool(session.succeeded), protective_stop=bool(session.protective_stop))
+    elif hasattr(robot, "protective_stop"):
+        out["protective_stop"] = bool(robot.protective_stop)
     return out
 
 
@@ -242,7 +246,6 @@ def rollout(cfg: RolloutConfig) -> list[dict]:
             if recorder is not None:
                 recorder.save_episode()
             summaries.append(s)
-            logger.info("ccvla-rollout episode %s", s)
             print(json.dumps(s), flush=True)
             if cfg.log_path is not None:
                 Path(cfg.log_path).parent.mkdir(parents=True, exist_ok=True)

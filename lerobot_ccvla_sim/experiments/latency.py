@@ -59,7 +59,7 @@ def _row(label: str, rows: list[dict]) -> str:
     ferr = [x for x in ferr if math.isfinite(x)]
     lat = [float(r["latency_s_median"]) for r in rows if r.get("latency_s_median") is not None]
     starved = [float(r["starved_steps"]) for r in rows if "starved_steps" in r]
-    f = f"{100 * sum(ferr) / len(ferr):.1f} %" if ferr else "—"
+    f = f"{sum(ferr) / len(ferr):.1f} %" if ferr else "—"  # the metric is a percentage already
     lat_s = f"{1000 * sorted(lat)[len(lat) // 2]:.0f} ms" if lat else "—"
     st = f"{sum(starved) / len(starved):.1f}" if starved else "—"
     return (

@@ -78,14 +78,16 @@ def evaluated_rows(rows: list[dict]) -> list[dict]:
 def cell_from_rows(method: str, condition: str, rows: list[dict]) -> CellResult:
     """Aggregate the metrics rows of one cell (see :func:`evaluated_rows`)."""
     rows = evaluated_rows(rows)
+    # the env's force_tracking_error is already a percentage (WipeBoard.force_tracking_error)
     errors = [float(r["force_tracking_error"]) for r in rows if r.get("force_tracking_error") is not None]
+    errors = [e for e in errors if math.isfinite(e)]
     return CellResult(
         method=method,
         condition=condition,
         episodes=len(rows),
         successes=sum(int(bool(r.get("success"))) for r in rows),
         stops=sum(int(bool(r.get("protective_stop"))) for r in rows),
-        force_error_pct=100 * sum(errors) / len(errors) if errors else float("nan"),
+        force_error_pct=sum(errors) / len(errors) if errors else float("nan"),
     )
 
 
