@@ -478,3 +478,30 @@ def test_stage2_freezes_the_vlm_by_default_and_the_stage1_network_on_request(dat
     assert sum(g is not None for g in grads.values()) > 0.9 * len(grads)
     with pytest.raises(ValueError, match="stage2_trainable must be one of"):
         CCVLAConfig(model_size="tiny", stage=2, stage2_trainable="backbone")
+
+
+def test_inference_noise_scale_scales_the_flow_start_noise(data):
+    """``--policy.inference_noise_scale``: the flow-matching integration starts from scale × N(0, I); 0 gives
+    one deterministic chunk per observation, 1 is pi0's sampling."""
+    policy, pre, _ = tiny_policy(H, chunk=T, stage=2, inference_noise_scale=0.0)
+    batch = pre(raw_batch(data, [0, 1]))
+    shape = (2, T, policy.config.max_action_dim)
+
+    def chunk(seed, **kw):
+        torch.manual_seed(seed)
+        return policy.predict_action_chunk(batch, **kw)
+
+    assert torch.equal(chunk(0), chunk(1))  # no randomness left
+    assert torch.allclose(chunk(0), chunk(0, noise=torch.zeros(shape)))
+    policy.config.inference_noise_scale = 1.0
+    assert not torch.allclose(chunk(0), chunk(1))
+    policy.config.inference_noise_scale = 0.5
+    torch.manual_seed(3)
+    noise = policy.model.sample_noise(shape, torch.device("cpu"))
+    assert torch.allclose(chunk(3), chunk(3, noise=0.5 * noise))
+    assert torch.allclose(chunk(4, noise=noise), chunk(5, noise=noise))  # an explicit noise is used as given
+
+
+def test_inference_noise_scale_must_be_non_negative():
+    with pytest.raises(ValueError, match="inference_noise_scale=-0.1"):
+        CCVLAConfig(inference_noise_scale=-0.1)

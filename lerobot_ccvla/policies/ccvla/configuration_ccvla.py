@@ -13,6 +13,7 @@ Baselines and ablations of the paper run through the same code path via ``--poli
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -142,6 +143,8 @@ class CCVLAConfig(PI0Config):
     chunk_size: int = 40
     # Actions executed per inference (≈1 Hz replanning at 10 fps).
     n_action_steps: int = 10
+    # Inference: std of the flow-matching start noise (1 = pi0's sampling; 0 = one deterministic chunk).
+    inference_noise_scale: float = 1.0
     # Never push to the Hub unless asked.
     push_to_hub: bool = False  # type: ignore[assignment]
 
@@ -226,6 +229,8 @@ class CCVLAConfig(PI0Config):
             )
         if self.chunk_size < 1:
             raise ValueError(f"chunk_size must be >= 1, got {self.chunk_size}")
+        if not (self.inference_noise_scale >= 0.0 and math.isfinite(self.inference_noise_scale)):
+            raise ValueError(f"inference_noise_scale={self.inference_noise_scale} must be finite and >= 0")
         if self.freeze_vlm:
             self.train_expert_only = True
         if self.state_feature_names is not None:

@@ -538,10 +538,16 @@ class CCVLAPolicy(PI0Policy):
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
         """Full chunk ``(B, chunk_size, 13)``: pose, gripper, feed-forward wrench (normalised).
 
-        ``kwargs`` go to pi0's ``sample_actions`` (e.g. ``noise`` ``(B, chunk, max_action_dim)``).
+        ``kwargs`` go to pi0's ``sample_actions`` (e.g. ``noise`` ``(B, chunk, max_action_dim)``); without an
+        explicit ``noise`` the start noise is ``config.inference_noise_scale`` × N(0, I).
         """
         if self.training:  # eval before encoding the force inputs (pi0's method calls eval() again)
             self.eval()
+        scale = self.config.inference_noise_scale
+        if scale != 1.0 and kwargs.get("noise") is None:
+            state = batch[OBS_STATE]
+            shape = (state.shape[0], self.config.chunk_size, self.config.max_action_dim)
+            kwargs["noise"] = scale * self.model.sample_noise(shape, state.device)
         with self.model.force_context(*self._force_inputs(batch)):
             return super().predict_action_chunk(batch, **kwargs)
 
