@@ -15,13 +15,13 @@ import logging
 import threading
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from lerobot.configs import parser
 from lerobot.configs.policies import PreTrainedConfig
 
 from lerobot_ccvla.deploy import wire
+from lerobot_ccvla.deploy.cli import policy_config_from_cli, run_cli
 from lerobot_ccvla.deploy.policy_runner import PolicyRunner
 
 logger = logging.getLogger(__name__)
@@ -131,11 +131,7 @@ class PolicyServerConfig:
     max_request_mb: float = 8.0  # a request larger than this gets an error reply
 
     def __post_init__(self) -> None:
-        path = parser.get_path_arg("policy")
-        if path:
-            overrides = parser.get_cli_overrides("policy") or []
-            self.policy = PreTrainedConfig.from_pretrained(path, cli_overrides=overrides)
-            self.policy.pretrained_path = Path(path)
+        self.policy = policy_config_from_cli() or self.policy
         if not (0 <= self.port <= 65535) or self.max_request_mb <= 0:
             raise ValueError(
                 f"need 0 <= port <= 65535 and max_request_mb > 0, got {self.port}, {self.max_request_mb}"
@@ -162,12 +158,7 @@ def serve(cfg: PolicyServerConfig) -> None:
 
 
 def main() -> None:
-    from lerobot.utils.import_utils import register_third_party_plugins
-    from lerobot.utils.utils import init_logging
-
-    init_logging()  # lerobot's console format, INFO (basicConfig is a no-op once lerobot is imported)
-    register_third_party_plugins()
-    serve()
+    run_cli(serve)
 
 
 if __name__ == "__main__":

@@ -39,6 +39,7 @@ from lerobot.robots import RobotConfig
 
 from lerobot_ccvla import schema
 from lerobot_ccvla.deploy.chunk_scheduler import ChunkScheduler, SchedulerConfig
+from lerobot_ccvla.deploy.cli import policy_config_from_cli, run_cli
 from lerobot_ccvla.deploy.policy_runner import PolicyRunner
 from lerobot_ccvla.deploy.policy_worker import LocalPolicyWorker, RemotePolicyWorker
 from lerobot_ccvla.deploy.recording import RolloutDatasetConfig, RolloutRecorder
@@ -66,11 +67,7 @@ class RolloutConfig:
     fail_after_steps: int | None = None  # testing: the policy raises from this step on (a crashed policy)
 
     def __post_init__(self) -> None:
-        path = parser.get_path_arg("policy")
-        if path:
-            overrides = parser.get_cli_overrides("policy") or []
-            self.policy = PreTrainedConfig.from_pretrained(path, cli_overrides=overrides)
-            self.policy.pretrained_path = Path(path)
+        self.policy = policy_config_from_cli() or self.policy
         if (self.policy is None) == (not self.policy_server):
             raise ValueError(
                 "give exactly one of --policy.path=<checkpoint> (run the policy here) and "
@@ -260,12 +257,7 @@ def rollout(cfg: RolloutConfig) -> list[dict]:
 
 
 def main() -> None:
-    from lerobot.utils.import_utils import register_third_party_plugins
-    from lerobot.utils.utils import init_logging
-
-    init_logging()  # lerobot's console format, INFO (basicConfig is a no-op once lerobot is imported)
-    register_third_party_plugins()
-    rollout()
+    run_cli(rollout)
 
 
 if __name__ == "__main__":
