@@ -189,6 +189,8 @@ class RemotePolicyWorker(_ThreadedWorker):
         return self._infer_at(frame, -1)
 
     def _infer_at(self, frame: dict[str, Any], obs_step: int) -> np.ndarray:
+        from websockets.exceptions import WebSocketException
+
         try:
             if self._ws is None:
                 self._connect()
@@ -196,16 +198,9 @@ class RemotePolicyWorker(_ThreadedWorker):
                 wire.encode("infer", {k: np.asarray(v) for k, v in frame.items()}, obs_step=obs_step)
             )
             kind, meta, tensors = wire.decode(self._ws.recv(timeout=self.timeout_s))
-        except (OSError, TimeoutError, EOFError) as e:
+        except (OSError, TimeoutError, EOFError, WebSocketException) as e:  # closed, refused, timed out
             self._drop()
             raise ConnectionError(f"policy server {self.url}: {type(e).__name__}: {e}") from None
-        except Exception as e:
-            from websockets.exceptions import ConnectionClosed
-
-            if isinstance(e, ConnectionClosed):
-                self._drop()
-                raise ConnectionError(f"policy server {self.url} closed the connection ({e})") from None
-            raise
         if kind == "error":
             raise RuntimeError(f"policy server: {meta.get('message', '?')}")
         if meta.get("obs_step") != str(obs_step):
