@@ -96,13 +96,21 @@ def _hold_action(obs: dict[str, Any]) -> np.ndarray:
     return a
 
 
+def _sim_session(robot: Any) -> Any:
+    """The robot's sim session (success, task length and metrics), or None (the UR5e's ``session`` is a
+    teleop view, not a sim)."""
+    session = getattr(robot, "session", None)
+    ok = all(hasattr(session, n) for n in ("succeeded", "protective_stop", "metrics", "task"))
+    return session if ok else None
+
+
 def episode_steps(robot: Any, cfg: RolloutConfig, fps: int) -> int:
     """Steps in one episode: ``episode_time_s``, else the sim task's length (lerobot-eval's), else 20 s."""
     if cfg.episode_time_s is not None:
         return max(1, int(round(cfg.episode_time_s * fps)))
-    task = getattr(getattr(robot, "session", None), "task", None)
-    if task is not None:
-        return int(task.info.max_steps)
+    session = _sim_session(robot)
+    if session is not None:
+        return int(session.task.info.max_steps)
     return int(round(REAL_ROBOT_EPISODE_S * fps))
 
 
@@ -124,9 +132,7 @@ def run_episode(
             fps=fps, blend_steps=cfg.blend_steps, hold_ramp_s=cfg.hold_ramp_s, replan_steps=replan
         )
     )
-    session = getattr(robot, "session", None)
-    if not (hasattr(session, "succeeded") and hasattr(session, "metrics")):
-        session = None  # not a sim session (the UR5e's is a teleop view): no success or task metrics
+    session = _sim_session(robot)
     period, n_steps, errors = 1.0 / fps, episode_steps(robot, cfg, fps), []
     worker.new_episode()  # a chunk still in flight from the last episode is for another scene
     obs = robot.get_observation()
