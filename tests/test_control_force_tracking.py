@@ -183,3 +183,67 @@ def test_sim_protective_stop_backs_off_the_board(wb_sessions):
     late = [f for dt, f in gt if dt >= 0.2]
     assert late and max(late) < 10.0
     assert session.protective_stop  # still latched
+
+
+def _moving_surface_run(cfg: VGACCConfig, chunks, surface, seconds: float, ke: float = 5e4):
+    """A board of stiffness ``ke`` whose height is ``surface(t)`` (m); ``chunks``: (t_start, actions) sent
+    at t_start with 0.1 s spacing. Returns per-tick (t, force, reference z, reference z-speed) and the last
+    output."""
+    c = VGACC(cfg)
+    c.reset(0.0, P0, Q0, 0.05)
+    plan = list(chunks)
+    z = float(P0[2])
+    rows, out = [], None
+    for k in range(int(seconds / cfg.dt)):
+        t = k * cfg.dt
+        while plan and plan[0][0] <= t + 1e-12:
+            c.set_chunk(plan.pop(0)[1], t, 0.1)
+        f = ke * max(0.0, surface(t) - z)
+        out = c.step(t, np.array([0.0, 0.0, f, 0.0, 0.0, 0.0]))
+        rows.append((t, f, float(out.pos[2]), float(out.twist[2])))
+        z = float(out.pos[2])
+    return np.array(rows), out
+
+
+def test_guarded_approach_caps_the_speed_toward_a_demanded_contact_until_it_is_touched():
+    """The pose target 5 cm above a stiff (1e5 N/m) board with a 60 N demand: F_d alone must bring the tool
+    down. Until contact the reference moves toward the board at ≤ approach_speed, lands at ≈ F_d and tracks
+    it. Unguarded, F_d drives the reference at 0.14 m/s and the impact (≈ v·√(K_e·M) on top of F_d) trips
+    the protective stop at ≈ 108 N."""
+    press = _approach_and_press(0.05, 60.0)
+    rows, out = _moving_surface_run(VGACCConfig(), [(0.0, press)], lambda t: 0.0, 4.0, ke=1e5)
+    t, f, z, vz = rows.T
+    first = int(np.argmax(f > 0.0))
+    assert first > 0 and np.all(-vz[:first] <= 0.05 + 1e-9)  # never faster than 5 cm/s toward the board
+    assert not out.protective_stop and f.max() < 65.0
+    assert abs(f[-500:].mean() - 60.0) < 0.5
+    unguarded = VGACCConfig(approach_speed=None)
+    off, out_off = _moving_surface_run(unguarded, [(0.0, press)], lambda t: 0.0, 4.0, ke=1e5)
+    assert -off[:, 3].min() > 0.1 and out_off.protective_stop and off[:, 1].max() > 90.0
+
+
+def test_guarded_approach_is_off_without_a_demand_and_in_position_mode():
+    down = _approach_and_press(-0.01, 0.0)  # a pose-only move 4 cm down, no F_d: full speed
+    rows, _ = _moving_surface_run(VGACCConfig(), [(0.0, down)], lambda t: -0.5, 2.0)
+    assert -rows[:, 3].min() > 0.05
+    pos_rows, _ = _moving_surface_run(
+        VGACCConfig(mode="position"), [(0.0, _approach_and_press(-0.01, 40.0))], lambda t: -0.5, 2.0
+    )
+    assert -pos_rows[:, 3].min() > 0.05
+    with pytest.raises(ValueError, match="approach_speed"):
+        VGACCConfig(approach_speed=0.0)
+
+
+def test_a_pull_back_wound_up_in_contact_does_not_hold_the_tool_off_after_a_lift_off():
+    """Pressing 10 N with the target 5 mm into a board, the board bumps the tool 0.5 mm up for 0.3 s (the
+    force overshoots, the integral winds up a pull-back φ > 10 N) and then drops 5 mm (contact lost).
+    Frozen, φ would hold the reference off the board for good (0 N to the end, φ ≈ 16 N); it leaks away out
+    of contact, F_d brings the tool back down and the integral tracks 10 N on the lowered board."""
+    press = _approach_and_press(-0.005, 10.0)
+    rows, out = _moving_surface_run(
+        VGACCConfig(), [(0.0, press)], lambda t: 0.0 if t < 2.0 else (0.0005 if t < 2.3 else -0.005), 6.0
+    )
+    t, f, z, _ = rows.T
+    assert abs(f[(t > 1.5) & (t < 2.0)].mean() - 10.0) < 0.5 and f[(t > 2.0) & (t < 2.3)].max() > 20.0
+    assert not out.protective_stop
+    assert abs(f[-500:].mean() - 10.0) < 0.5, f[-500:].mean()

@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from lerobot_ccvla import schema
@@ -103,7 +103,7 @@ def wb():
     s.close()
 
 
-def _pressing(s: SimSession, seed: int = 0, settle_steps: int = 12) -> np.ndarray:
+def _pressing(s: SimSession, seed: int = 0, settle_steps: int = 20) -> np.ndarray:
     s.reset(np.random.default_rng(seed))
     a = press_action(s)
     for _ in range(settle_steps):
@@ -509,8 +509,8 @@ chunk_seqs = st.lists(
 )
 MODES = st.sampled_from([("variable", "directional"), ("variable", "paper"), ("fixed_low", "directional"),
                          ("fixed_high", "directional")])  # fmt: skip
-# derandomize: CI must be reproducible; a random run found a limit cycle at ke=68922 N/m, lag 3, final_fz 5 N
-# (see the stop-18 closing note), an open controller defect that a fixed seed does not fix
+# derandomize: CI must be reproducible (random draws are for exploring: a random CI run found the bounce
+# limit cycle pinned below, since fixed in VG-ACC's contact damping)
 settle = settings(
     max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True
 )
@@ -556,7 +556,12 @@ def test_no_limit_cycle_up_to_3_ticks_of_lag_on_contacts_up_to_3e4(
     _stability_case(mode_law, ke, lag, chunks, final_fz, noise)
 
 
+BOUNCE = dict(mode_law=("variable", "directional"), ke=68922.0, lag=3, chunks=[(0.05, [(0.0, 0.0)])],
+              final_fz=5.0, noise=0.0)  # fmt: skip
+
+
 @settle
+@example(**BOUNCE)
 @given(mode_law=MODES, ke=st.floats(3e4, 1e5), lag=st.integers(0, 3), chunks=chunk_seqs, final_fz=FINAL_FZ,
        noise=st.floats(0.0, 1.0))  # fmt: skip
 def test_no_limit_cycle_up_to_3_ticks_of_lag_on_contacts_up_to_1e5(
@@ -571,6 +576,16 @@ def test_no_limit_cycle_up_to_3_ticks_of_lag_on_contacts_up_to_1e5(
 def test_d_min_600_has_no_limit_cycle_up_to_3_ticks_of_lag_on_1e5(mode_law, ke, lag, chunks, final_fz, noise):
     """A fixed damping floor of 600 N·s/m (default 100) is stable too (it costs the sim's WB tracking)."""
     _stability_case(mode_law, ke, lag, chunks, final_fz, noise, d_min=600.0)
+
+
+def test_the_bounce_limit_cycle_needs_the_remembered_contact_stiffness():
+    """The counterexample a random CI run drew: a 5 N demand at the surface of a 6.9e4 N/m contact with
+    3 ticks of lag. The contact bounces; with the earlier estimator (ζ_c 0.6, contact gate 2 N, the K_e
+    estimate forgotten within ≈ 45 ms of each flight phase) the damping floor collapsed in every flight and
+    the bounce sustained itself at ≈ 10 N peak to peak. The defaults keep K_e through a flight and settle."""
+    _stability_case(**BOUNCE)
+    with pytest.raises(AssertionError):
+        _stability_case(**BOUNCE, contact_damping_ratio=0.6, contact_force_gate=2.0, contact_memory_s=0.045)
 
 
 @pytest.mark.parametrize("lag", [2, 3])

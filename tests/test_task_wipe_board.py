@@ -117,8 +117,9 @@ def test_protective_stop_fires_on_over_force_push_and_stays_latched():
             s.apply_action(a)
             assert s.protective_stop
         now = s.tcp_pose_vector()
-        # backed off along the contact normal (up, by at most the 1 cm back-off), not toward the new command
-        assert 0.0 < now[2] - held[2] <= 0.012
+        # backing off along the contact normal (up, by at most the 1 cm back-off) or holding once backed off,
+        # never toward the new command (10 cm up)
+        assert -1e-9 <= now[2] - held[2] <= 0.012
         np.testing.assert_allclose(now[:2], held[:2], atol=0.002)
         assert s.task.pad_normal_force(s.sim) < 10.0  # off the board
         assert s.metrics()["protective_stop"] == 1.0 and s.metrics()["success"] == 0.0

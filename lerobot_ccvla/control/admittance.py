@@ -113,6 +113,8 @@ class Admittance:
         self.damp = [0.0] * 6
         self._damp_for = None
         self.contact_floor = (0.0, 0.0, 0.0)  # extra translational damping floors (N·s/m), set per contact
+        self.floor_absolute = (False, False, False)  # per axis: the floor's excess damps ẋ, not ẋ − ẋ_d
+        self.damp_abs = (0.0, 0.0, 0.0)  # the part of D (N·s/m) that acts on the absolute velocity ẋ
         if self.limiter is not None:
             self.limiter.reset(p, q)
 
@@ -125,11 +127,18 @@ class Admittance:
             out.append(d if d > n else n)
         return out
 
-    def set_contact_floor(self, floor) -> None:
-        """Per-step translational damping floors ``floor`` (3 floats, N·s/m; see :class:`~.vgacc.VGACC`)."""
+    def set_contact_floor(self, floor, absolute=(False, False, False)) -> None:
+        """Per-step translational damping floors ``floor`` (3 floats, N·s/m; see :class:`~.vgacc.VGACC`).
+
+        ``absolute`` (3 bools, relative damping only): on those axes the floor's excess over the nominal
+        damping acts on the absolute velocity ẋ instead of ẋ − ẋ_d. The contact dynamics are the same
+        (x_d moves slowly), but a target sliding into the surface no longer drags the reference in with a
+        force D·ẋ_d: on a force-controlled axis the force is F_d's to command, not the target speed's."""
         floor = (float(floor[0]), float(floor[1]), float(floor[2]))
-        if floor != self.contact_floor:
+        absolute = (bool(absolute[0]), bool(absolute[1]), bool(absolute[2]))
+        if floor != self.contact_floor or absolute != self.floor_absolute:
             self.contact_floor = floor
+            self.floor_absolute = absolute
             self._damp_for = None  # recompute D on the next step
 
     # -- float hot path -------------------------------------------------------------------------
@@ -146,13 +155,20 @@ class Admittance:
             sqrt = math.sqrt
             c0, c1, c2, c3, c4, c5 = self._cm
             n0, n1, n2, n3, n4, n5 = self._dmin
-            c_0, c_1, c_2 = self.contact_floor
-            n0, n1, n2 = (c_0 if c_0 > n0 else n0), (c_1 if c_1 > n1 else n1), (c_2 if c_2 > n2 else n2)
             d0, d1, d2 = c0 * sqrt(k0), c1 * sqrt(k1), c2 * sqrt(k2)
             d3, d4, d5 = c3 * sqrt(k3), c4 * sqrt(k4), c5 * sqrt(k5)
-            d0, d1, d2 = (d0 if d0 > n0 else n0), (d1 if d1 > n1 else n1), (d2 if d2 > n2 else n2)
             d3, d4, d5 = (d3 if d3 > n3 else n3), (d4 if d4 > n4 else n4), (d5 if d5 > n5 else n5)
+            d = [d0 if d0 > n0 else n0, d1 if d1 > n1 else n1, d2 if d2 > n2 else n2]
+            da = [0.0, 0.0, 0.0]
+            for i in range(3):
+                c = self.contact_floor[i]
+                if c > d[i]:
+                    if self.floor_absolute[i] and self.relative:
+                        da[i] = c - d[i]
+                    d[i] = c
+            d0, d1, d2 = d
             self.damp = (d0, d1, d2, d3, d4, d5)
+            self.damp_abs = (da[0], da[1], da[2])
             # cache only for immutable K (VG-ACC passes a new tuple whenever the stiffness changes)
             self._damp_for = K if type(K) is tuple else None
         f0, f1, f2, t0, t1, t2 = F
@@ -162,9 +178,10 @@ class Admittance:
             # translation on e = x − x_d
             e0, e1, e2 = self.e
             g0, g1, g2 = self.ed
-            g0 += dt * (f0 - d0 * g0 - k0 * e0) / m0
-            g1 += dt * (f1 - d1 * g1 - k1 * e1) / m1
-            g2 += dt * (f2 - d2 * g2 - k2 * e2) / m2
+            a0, a1, a2 = self.damp_abs  # D·ė with D = d_rel + d_abs, plus d_abs·ẋ_d: d_abs damps ẋ
+            g0 += dt * (f0 - d0 * g0 - k0 * e0 - a0 * vd[0]) / m0
+            g1 += dt * (f1 - d1 * g1 - k1 * e1 - a1 * vd[1]) / m1
+            g2 += dt * (f2 - d2 * g2 - k2 * e2 - a2 * vd[2]) / m2
             e0, e1, e2 = e0 + dt * g0, e1 + dt * g1, e2 + dt * g2
             self.e = [e0, e1, e2]
             self.ed = [g0, g1, g2]

@@ -102,6 +102,7 @@ class ReferenceLimiter:
         self.quat = tuple(float(v) for v in quat)
         self.vel = (0.0, 0.0, 0.0)
         self.omega = (0.0, 0.0, 0.0)
+        self.cap: tuple[float, float, float, float] | None = None  # (unit u, v_u max): speed cap along u
 
     def halt(self) -> None:
         """Zero the remembered velocities (the reference is being held)."""
@@ -116,6 +117,14 @@ class ReferenceLimiter:
         x0, y0, z0 = self.pos
         dt = self.dt
         vx, vy, vz = (px - x0) / dt, (py - y0) / dt, (pz - z0) / dt
+        capped = False
+        if self.cap is not None:  # directional cap (VG-ACC's guarded approach): v·u ≤ v_u, braking is free
+            c0, c1, c2, vu = self.cap
+            over = vx * c0 + vy * c1 + vz * c2 - vu
+            if over > 0.0:
+                vx, vy, vz = vx - over * c0, vy - over * c1, vz - over * c2
+                px, py, pz = x0 + vx * dt, y0 + vy * dt, z0 + vz * dt
+                capped = True
         ux, uy, uz = self.vel
         dx, dy, dz = vx - ux, vy - uy, vz - uz
         dvm = self.a_max * dt
@@ -125,9 +134,15 @@ class ReferenceLimiter:
         ):
             self.pos = (px, py, pz)
             self.vel = (vx, vy, vz)
-            return px, py, pz, False
+            return px, py, pz, capped
         v = [vx, vy, vz]
-        clipped = _limit_dv(self.vel, v, dvm, self.v_max)
+        clipped = _limit_dv(self.vel, v, dvm, self.v_max) or capped
+        if self.cap is not None:  # the cap holds after the acceleration limit too (braking is free)
+            c0, c1, c2, vu = self.cap
+            over = v[0] * c0 + v[1] * c1 + v[2] * c2 - vu
+            if over > 0.0:
+                v = [v[0] - over * c0, v[1] - over * c1, v[2] - over * c2]
+                clipped = True
         if clipped:
             px, py, pz = x0 + v[0] * dt, y0 + v[1] * dt, z0 + v[2] * dt
         self.pos = (px, py, pz)

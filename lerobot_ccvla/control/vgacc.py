@@ -9,7 +9,8 @@ Per :meth:`VGACC.step` (all in the base frame, SI units):
 4. Stiffness law every ``stiffness_update_every`` steps on the filtered force error F_ext − F_d.
 5. Force tracking along F_d (see below): a bounded integral φ of the force error along n = F_d/|F_d|.
 6. Admittance ``M ẍ + D ẋ + K (x − x_d) = F_ext − F_d + φ n`` with ``D = 2ζ√(K·M)`` → compliant reference.
-7. Velocity / acceleration limits on the reference.
+7. Velocity / acceleration limits on the reference; toward a demanded contact not yet touched, the speed
+   along −F_d is capped at ``approach_speed`` (guarded approach, :meth:`VGACC._approach_cap`).
 
 Force tracking (``force_tracking``). Without it the static force error at a misplaced contact target is the
 spring's pull-back K·Δx (Δx = pose error along the contact normal): 1 %/mm of the 40 N press at K_min. With
@@ -28,7 +29,9 @@ At steady state in contact φ = K·Δx exactly, so the force error is zero for a
 ``ft_max_excursion``, while the free directions keep the admittance's own stiffness (stiff under the
 directional law). The integral loop sees the environment through the stiff contact with unit static gain,
 so its time constant is 1/k_i (0.1 s at the default 10 s⁻¹), well below the ≈ 90 rad/s admittance–contact
-mode. Out of contact it is frozen (no wind-up during the approach).
+mode. Out of contact it is frozen (no wind-up during the approach), except a pull-back (φ > 0, wound up
+by an overshoot that then lifted the tool off) leaks away with ``ft_leak_s``: frozen, it would hold the tool
+off the surface for good (K·x_offset = φ − |F_d| > 0 with nothing to integrate).
 
 Protective stop response. On a trip the feed-forward drops to zero at once, the stiffness law and the force
 integral are frozen, the chunk is ignored, and the reference backs off along the contact normal (the
@@ -114,7 +117,9 @@ class VGACCConfig:
     zeta_rot: float = 4.0  # damping ratio for rotation
     d_min: float = 100.0  # damping floor (N·s/m) against stiff contact when K is low
     d_min_rot: float = 5.0  # rotational damping floor (N·m·s/rad)
-    contact_damping_ratio: float = 0.6  # ζ_c of the floor 2ζ_c√(K_e·M), K_e = estimated contact stiffness
+    contact_damping_ratio: float = 1.3  # ζ_c of the floor 2ζ_c√(K_e·M), K_e = estimated contact stiffness
+    contact_force_gate: float = 1.0  # |F| (N, filtered, per axis) above which an axis counts as in contact
+    contact_memory_s: float = 0.5  # decay time (s) of the K_e estimate while an axis is out of contact
     stiffness_update_every: int = 5  # control steps per stiffness update (1 = every step; 5 = 10 ms)
     lam: float = 2.0  # λ of α = λ|F_err| ((N/m)/N per update)
     beta: float = 0.5  # stiffness low-pass coefficient β, 0 < β ≤ 1
@@ -131,6 +136,9 @@ class VGACCConfig:
         None  # optional low-pass (Hz) on the wrench fed to the admittance; None = raw
     )
     v_max: float = 0.25  # reference speed limit (m/s)
+    approach_speed: float | None = (
+        0.05  # guarded approach: reference speed (m/s) toward a demanded contact not yet touched; None = off
+    )
     a_max: float = 2.0  # reference acceleration limit (m/s²); braking is never limited
     w_max: float = 1.0  # reference angular speed limit (rad/s)
     alpha_max: float = 10.0  # reference angular acceleration limit (rad/s²)
@@ -222,8 +230,11 @@ class VGACCConfig:
                     "admittance is under-damped (the paper asks for critical damping), above "
                     f"{MAX_DAMPING_RATIO} it barely moves",
                 )
-        for name in ("d_min", "d_min_rot", "contact_damping_ratio", "lam", "alpha_min", "f_demand_off",
-                     "f_contact_off", "t_contact_on",
+        pos("contact_memory_s")
+        if self.approach_speed is not None:
+            pos("approach_speed")
+        for name in ("d_min", "d_min_rot", "contact_damping_ratio", "contact_force_gate", "lam", "alpha_min",
+                     "f_demand_off", "f_contact_off", "t_contact_on",
                      "t_release", "ff_ramp_s", "stop_backoff_m", "ft_gain", "ft_contact_force",
                      "ft_drag_gain", "ft_drag_mu"):  # fmt: skip
             v = getattr(self, name)
@@ -385,11 +396,13 @@ class VGACC:
         self._every = cfg.stiffness_update_every
         self._zc = cfg.contact_damping_ratio
         self._zc2sqm = [2.0 * cfg.contact_damping_ratio * math.sqrt(m) for m in cfg.mass]
+        self._ke_decay = math.exp(-cfg.dt * cfg.stiffness_update_every / cfg.contact_memory_s)
         self._ft_on = cfg.force_tracking_active
         self._inv_dt = 1.0 / cfg.dt
         self._tcache: tuple | None = None
         self._ft_leak = math.exp(-cfg.dt / cfg.ft_leak_s)
         self._drag_rate = min(1.0, cfg.dt * cfg.ft_drag_gain)
+        self._approach = cfg.approach_speed
         self._ready = False
 
     # -- lifecycle ------------------------------------------------------------------------------
@@ -554,6 +567,9 @@ class VGACC:
         xd, qd, vd, wd = s[0:3], s[3:7], s[14:17], s[20:23]
         fd = _ZERO6
         fi = _ZERO3
+        lim = self.limiter
+        if lim.cap is not None:  # re-armed below on a force-controlled step, lifted otherwise
+            lim.cap = None
         if self.stop.tripped or (good and self.stop.check(filt)):
             self._protective_backoff(filt)
             fault = self._fault = self.stop.reason
@@ -563,11 +579,13 @@ class VGACC:
             adm._track(xd, vd, qd, wd)
         else:
             fd = self.ramp.step(s[8:14])
+            if self._approach is not None:
+                lim.cap = self._approach_cap(fd, filt)
             if self._n % self._every == 0:
                 kt = self.law.update((filt[0] - fd[0], filt[1] - fd[1], filt[2] - fd[2]), (s[8], s[9], s[10]))
                 self._k = (kt[0], kt[1], kt[2], *self._krot)
                 if self._zc:
-                    self._contact_damping(filt)
+                    self._contact_damping(filt, s[8:11])
             wa = w if self.adm_filter is None else self.adm_filter.step(w)
             if self._ft_on:
                 fi = self._force_integral(fd, filt)
@@ -590,26 +608,34 @@ class VGACC:
         self._last = (s, fd, fi, filt, fault)
         return adm.pos, adm.quat, adm.vel, adm.omega, s[7]
 
-    def _contact_damping(self, filt) -> None:
+    def _contact_damping(self, filt, fd) -> None:
         """Per translational axis, estimate the contact stiffness K_e = |ΔF / Δx| over one stiffness update
         (the filtered force against the compliant reference, in contact only) and floor the damping at
         2ζ_c√(K_e·M). A stiff contact seen through servo lag rings at ≈ √(K_e/M) (tens of Hz), where the
-        damping that suits soft contact is too light; the sim's boards, springs and sockets (K_e ≈ 3e3–3e4
-        N/m) barely raise the floor above 2ζ√(K·M), a 1e5 N/m contact doubles it. Out of contact (|F| < 2 N)
-        the estimate decays (×0.8 per update)."""
+        damping that suits soft contact is too light: with d ticks of lag the loop's phase margin at its
+        crossover ≈ K_e/D needs D of the order of 2·1.3·√(K_e·M) at 1e5 N/m and 3 + 1 ticks (0.6 left
+        a 10 N bounce limit cycle at 7e4 N/m). The sim's boards, springs and sockets (K_e ≈ 3e3–3e4 N/m) raise
+        the floor to 0.4–1 kN·s/m along the contact normal. Out of contact (|F| < ``contact_force_gate``) the
+        estimate decays with time constant ``contact_memory_s``: a bounce that lifts off for a few
+        milliseconds keeps its damping (a fast decay let the floor collapse in each flight phase, and the
+        bounce sustained itself). On an axis with a force demand (|F_d,i| > ``f_demand_on``, ``fd`` the
+        chunk's demand) the floor's excess damps the absolute velocity
+        (:meth:`~.admittance.Admittance.set_contact_floor`)."""
         pos, prev = self.admittance.pos, self._ke_prev
         ke, floor = self._ke, []
+        gate, decay = self.config.contact_force_gate, self._ke_decay
         for i in range(3):
             f = filt[i]
             dx, df = pos[i] - prev[i], f - prev[3 + i]
-            if abs(f) < 2.0:
-                ke[i] *= 0.8
+            if abs(f) < gate:
+                ke[i] *= decay
             elif abs(dx) > 5e-5:
                 sample = min(abs(df / dx), 1e6)
                 ke[i] += 0.3 * (sample - ke[i])
             floor.append(self._zc2sqm[i] * math.sqrt(ke[i]))
         self._ke_prev = (pos[0], pos[1], pos[2], filt[0], filt[1], filt[2])
-        self.admittance.set_contact_floor(floor)
+        on = self.config.f_demand_on
+        self.admittance.set_contact_floor(floor, (abs(fd[0]) > on, abs(fd[1]) > on, abs(fd[2]) > on))
 
     def _chunks_exhausted(self, t: float) -> str:
         """No chunk for ``chunk_timeout_s`` after the last one ended: glide the target to the current
@@ -682,7 +708,10 @@ class VGACC:
             n0, n1, n2 = fd[0] / fn, fd[1] / fn, fd[2] / fn
             self._ft_dir = (n0, n1, n2)
             f_along = n0 * filt[0] + n1 * filt[1] + n2 * filt[2]
-            if f_along > cfg.ft_contact_force:
+            if f_along <= cfg.ft_contact_force:
+                if phi > 0.0:  # lost contact while pulling back: a frozen pull-back would hold it off
+                    phi *= self._ft_leak
+            else:
                 k = self._k
                 lim = (n0 * n0 * k[0] + n1 * n1 * k[1] + n2 * n2 * k[2]) * cfg.ft_max_excursion
                 phi += cfg.dt * cfg.ft_gain * (f_along - fn)
@@ -707,6 +736,21 @@ class VGACC:
         self._phi = phi
         self._psi = (p0, p1, p2)
         return (phi * n0 + p0, phi * n1 + p1, phi * n2 + p2)
+
+    def _approach_cap(self, fd, filt) -> tuple[float, float, float, float] | None:
+        """Guarded approach: while |F_d| ≥ ``f_demand_on`` and the filtered force along n = F_d/|F_d| is
+        still ≤ ``ft_contact_force`` (no contact yet, or lifted off), the reference may move toward the
+        surface, along −n, at most at ``approach_speed``. Without it a demand sent before contact (a policy's
+        feed-forward 6 mm above a board, or a board lower than the pose expects) drives the reference
+        K⁻¹|F_d| past the target at up to ``v_max``, and the impact (≈ v·√(K_e·M) on top of F_d: 0.25 m/s
+        into 3e4 N/m is ≈ 100 N) trips the protective stop. Returns the limiter's cap (−n, speed) or None."""
+        fn = math.sqrt(fd[0] * fd[0] + fd[1] * fd[1] + fd[2] * fd[2])
+        if fn < self.config.f_demand_on:
+            return None
+        n0, n1, n2 = fd[0] / fn, fd[1] / fn, fd[2] / fn
+        if n0 * filt[0] + n1 * filt[1] + n2 * filt[2] > self.config.ft_contact_force:
+            return None
+        return (-n0, -n1, -n2, self._approach)
 
     def _protective_backoff(self, filt) -> None:
         """Latched stop: F_d = 0, back the reference off along the contact normal, then hold.
