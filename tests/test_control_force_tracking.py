@@ -247,3 +247,16 @@ def test_a_pull_back_wound_up_in_contact_does_not_hold_the_tool_off_after_a_lift
     assert abs(f[(t > 1.5) & (t < 2.0)].mean() - 10.0) < 0.5 and f[(t > 2.0) & (t < 2.3)].max() > 20.0
     assert not out.protective_stop
     assert abs(f[-500:].mean() - 10.0) < 0.5, f[-500:].mean()
+
+
+@pytest.mark.parametrize("ke", [5e4, 1e5])
+def test_a_pose_target_driven_into_a_stiff_board_without_a_demand_does_not_trip_the_stop(ke):
+    """No F_d, the target descends at 5 cm/s to 2 cm inside the board (a pose error). On the axis of the
+    largest contact force the contact floor's excess damps the absolute velocity: on ẋ − ẋ_d the damper
+    pushed D·ẋ_d into the board and tripped the 75 N stop at 5e4 and 1e5 N/m; now the force peaks ≈ 43 N
+    and the unexpected contact softens the axis."""
+    rows, out = _moving_surface_run(
+        VGACCConfig(), [(0.0, _approach_and_press(-0.02, 0.0))], lambda t: 0.0, 3.0, ke
+    )
+    assert not out.protective_stop
+    assert rows[:, 1].max() < 50.0 and rows[-1, 1] < 10.0

@@ -619,7 +619,8 @@ class VGACC:
         estimate decays with time constant ``contact_memory_s``: a bounce that lifts off for a few
         milliseconds keeps its damping (a fast decay let the floor collapse in each flight phase, and the
         bounce sustained itself). On an axis with a force demand (|F_d,i| > ``f_demand_on``, ``fd`` the
-        chunk's demand) the floor's excess damps the absolute velocity
+        chunk's demand) and on the axis of the largest contact force (the contact normal of an axis-aligned
+        surface: a pose target driven into it) the floor's excess damps the absolute velocity
         (:meth:`~.admittance.Admittance.set_contact_floor`)."""
         pos, prev = self.admittance.pos, self._ke_prev
         ke, floor = self._ke, []
@@ -635,7 +636,13 @@ class VGACC:
             floor.append(self._zc2sqm[i] * math.sqrt(ke[i]))
         self._ke_prev = (pos[0], pos[1], pos[2], filt[0], filt[1], filt[2])
         on = self.config.f_demand_on
-        self.admittance.set_contact_floor(floor, (abs(fd[0]) > on, abs(fd[1]) > on, abs(fd[2]) > on))
+        a0, a1, a2 = abs(filt[0]), abs(filt[1]), abs(filt[2])
+        top = max(a0, a1, a2)
+        if top < gate:
+            top = math.inf  # no contact: only demanded axes
+        self.admittance.set_contact_floor(
+            floor, (abs(fd[0]) > on or a0 >= top, abs(fd[1]) > on or a1 >= top, abs(fd[2]) > on or a2 >= top)
+        )
 
     def _chunks_exhausted(self, t: float) -> str:
         """No chunk for ``chunk_timeout_s`` after the last one ended: glide the target to the current
