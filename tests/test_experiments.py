@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from pathlib import Path
@@ -182,3 +183,22 @@ def test_latency_plan_runs_ccvla_rollout_on_eval_seeds_and_tables_it_against_ler
         rollout.startswith("| ccvla-rollout, +300 ms | 25 [")
         and "| 25 % | 20.0 % | 370 ms | 2.0 | 4 |" in rollout
     )
+
+
+def test_force_matters_eval_noise_scale_per_family_names_its_own_cells(tmp_path):
+    r = force_matters.Recipe(stage1_steps=300, stage2_steps=100)
+    scales = force_matters.parse_noise_scales("wb=0,pb=0.5")
+    assert scales == {"wb": 0.0, "pb": 0.5}
+    steps = force_matters.build_plan(tmp_path, ["pb", "wb", "ow"], ["ccvla"], r, 50, 1000, None, scales)
+    evals = {s.name: s for s in steps if s.name.startswith("eval/")}
+    assert set(evals) == {
+        "eval/ccvla-noise0.5/pb_base", "eval/ccvla-noise0.5/pb_ood", "eval/ccvla-noise0/wb_base",
+        "eval/ccvla-noise0/wb_ood", "eval/ccvla/ow_base",
+    }  # fmt: skip
+    assert "--policy.inference_noise_scale=0.0" in evals["eval/ccvla-noise0/wb_ood"].cmd
+    assert not any("inference_noise_scale" in a for a in evals["eval/ccvla/ow_base"].cmd)
+    assert evals["eval/ccvla-noise0/wb_base"].out_dir == tmp_path / "eval" / "ccvla-noise0" / "wb_base"
+    assert force_matters.parse_noise_scales("0") == dict.fromkeys(force_matters.FAMILIES, 0.0)
+    for bad, msg in (("xx=1", "unknown family 'xx'"), ("pb=-1", ">= 0"), ("pb=abc", "number"), (",", ">= 0")):
+        with pytest.raises(argparse.ArgumentTypeError, match=msg):
+            force_matters.parse_noise_scales(bad)

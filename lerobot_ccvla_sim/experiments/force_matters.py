@@ -143,15 +143,29 @@ def pretrained(train: Step) -> Path:
 
 
 def eval_step(
-    work: Path, fam_id: str, method: str, condition: str, policy: Path, episodes: int, seed: int, r: Recipe
+    work: Path,
+    fam_id: str,
+    method: str,
+    condition: str,
+    policy: Path,
+    episodes: int,
+    seed: int,
+    r: Recipe,
+    noise_scale: float | None = None,
 ) -> Step:
-    out = work / "eval" / method / condition
+    """``lerobot-eval`` of one cell. ``noise_scale`` (None: the policy's own, π0's std 1) is passed as
+    ``--policy.inference_noise_scale`` and names the cell ``<method>-noise<scale>``, so cells evaluated at
+    different start-noise scales never overwrite each other and appear as separate rows of the table."""
+    label = method if noise_scale is None else f"{method}-noise{noise_scale:g}"
+    out = work / "eval" / label / condition
+    noise = [] if noise_scale is None else [f"--policy.inference_noise_scale={noise_scale}"]
     return Step(
-        name=f"eval/{method}/{condition}",
+        name=f"eval/{label}/{condition}",
         cmd=[
             console_script("lerobot-eval"),
             f"--policy.path={policy}",
             "--policy.device=cpu",
+            *noise,
             "--env.type=ccvla_sim",
             f"--env.task={condition}",
             "--env.physics_variation=hidden",
@@ -179,8 +193,11 @@ def build_plan(
     episodes: int,
     seed: int,
     conditions: list[str] | None = None,
+    noise_scales: dict[str, float] | None = None,
 ) -> list[Step]:
-    """Every step of the experiment, in the order it runs (each family: demos, trainings, evaluations)."""
+    """Every step of the experiment, in the order it runs (each family: demos, trainings, evaluations).
+    ``noise_scales``: family id → evaluation start-noise scale (families not in it: the policy's own)."""
+    noise_scales = noise_scales or {}
     steps: list[Step] = []
     budget = r.stage1_steps + r.stage2_steps
     for fam_id in families:
@@ -200,8 +217,37 @@ def build_plan(
         for method, path in policies.items():
             for condition in fam.eval_conditions:
                 if conditions is None or condition in conditions:
-                    steps.append(eval_step(work, fam_id, method, condition, path, episodes, seed, r))
+                    steps.append(
+                        eval_step(
+                            work, fam_id, method, condition, path, episodes, seed, r, noise_scales.get(fam_id)
+                        )
+                    )
     return steps
+
+
+def parse_noise_scales(text: str) -> dict[str, float]:
+    """``--eval-noise-scale``: one number for all families (``0``) or family=scale pairs (``wb=0,pb=1``)."""
+    items = [v.strip() for v in text.split(",") if v.strip()]
+    out: dict[str, float] = {}
+    try:
+        if len(items) == 1 and "=" not in items[0]:
+            out = dict.fromkeys(FAMILIES, float(items[0]))
+        else:
+            for item in items:
+                fam, _, val = item.partition("=")
+                if fam not in FAMILIES:
+                    raise argparse.ArgumentTypeError(
+                        f"{item!r}: unknown family {fam!r}, pick from {', '.join(FAMILIES)}"
+                    )
+                out[fam] = float(val)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected a number or family=number pairs ({e})"
+        ) from None
+    bad = {k: v for k, v in out.items() if not v >= 0.0}
+    if bad or not out:
+        raise argparse.ArgumentTypeError(f"{text!r}: scales must be numbers >= 0, got {bad or 'none'}")
+    return out
 
 
 def _csv(choices: tuple[str, ...] | dict) -> callable:
@@ -237,6 +283,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--history-period-s", type=float, default=d.history_period_s, help="one history block mean (s)"
     )
+    ap.add_argument(
+        "--eval-noise-scale",
+        type=parse_noise_scales,
+        default=None,
+        help="lerobot-eval start-noise std (--policy.inference_noise_scale): one number or family=number "
+        "pairs, e.g. wb=0,pb=1 (default: the policy's, 1); choose it on validation seeds (--seed 5000)",
+    )
     ap.add_argument("--dry-run", action="store_true", help="print the plan and exit")
     ap.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     args = ap.parse_args(argv)
@@ -253,7 +306,16 @@ def main(argv: list[str] | None = None) -> int:
         history_period_s=args.history_period_s,
     )
     work = args.work_dir.resolve()
-    steps = build_plan(work, args.families, args.methods, recipe, args.episodes, args.seed, args.conditions)
+    steps = build_plan(
+        work,
+        args.families,
+        args.methods,
+        recipe,
+        args.episodes,
+        args.seed,
+        args.conditions,
+        args.eval_noise_scale,
+    )
     if args.dry_run:
         print(describe(steps))
         return 0
