@@ -578,14 +578,14 @@ def test_d_min_600_has_no_limit_cycle_up_to_3_ticks_of_lag_on_1e5(mode_law, ke, 
     _stability_case(mode_law, ke, lag, chunks, final_fz, noise, d_min=600.0)
 
 
-def test_the_bounce_limit_cycle_needs_the_remembered_contact_stiffness():
+def test_the_bounce_limit_cycle_needs_the_stronger_contact_damping():
     """The counterexample a random CI run drew: a 5 N demand at the surface of a 6.9e4 N/m contact with
-    3 ticks of lag. The contact bounces; with the earlier estimator (ζ_c 0.6, contact gate 2 N, the K_e
-    estimate forgotten within ≈ 45 ms of each flight phase) the damping floor collapsed in every flight and
-    the bounce sustained itself at ≈ 10 N peak to peak. The defaults keep K_e through a flight and settle."""
+    3 ticks of lag. The contact bounces; with the earlier floor (ζ_c 0.6, K_e estimated only above 2 N) it
+    sustained itself at ≈ 10 N peak to peak. The defaults (ζ_c 1.3, 1 N gate, absolute damping along the
+    demand) settle it."""
     _stability_case(**BOUNCE)
     with pytest.raises(AssertionError):
-        _stability_case(**BOUNCE, contact_damping_ratio=0.6, contact_force_gate=2.0, contact_memory_s=0.045)
+        _stability_case(**BOUNCE, contact_damping_ratio=0.6, contact_force_gate=2.0)
 
 
 @pytest.mark.parametrize("lag", [2, 3])

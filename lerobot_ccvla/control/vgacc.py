@@ -119,7 +119,7 @@ class VGACCConfig:
     d_min_rot: float = 5.0  # rotational damping floor (N·m·s/rad)
     contact_damping_ratio: float = 1.3  # ζ_c of the floor 2ζ_c√(K_e·M), K_e = estimated contact stiffness
     contact_force_gate: float = 1.0  # |F| (N, filtered, per axis) above which an axis counts as in contact
-    contact_memory_s: float = 0.5  # decay time (s) of the K_e estimate while an axis is out of contact
+    contact_memory_s: float = 0.045  # decay time (s) of the K_e estimate while an axis is out of contact
     stiffness_update_every: int = 5  # control steps per stiffness update (1 = every step; 5 = 10 ms)
     lam: float = 2.0  # λ of α = λ|F_err| ((N/m)/N per update)
     beta: float = 0.5  # stiffness low-pass coefficient β, 0 < β ≤ 1
@@ -616,9 +616,10 @@ class VGACC:
         crossover ≈ K_e/D needs D of the order of 2·1.3·√(K_e·M) at 1e5 N/m and 3 + 1 ticks (0.6 left
         a 10 N bounce limit cycle at 7e4 N/m). The sim's boards, springs and sockets (K_e ≈ 3e3–3e4 N/m) raise
         the floor to 0.4–1 kN·s/m along the contact normal. Out of contact (|F| < ``contact_force_gate``) the
-        estimate decays with time constant ``contact_memory_s``: a bounce that lifts off for a few
-        milliseconds keeps its damping (a fast decay let the floor collapse in each flight phase, and the
-        bounce sustained itself). On an axis with a force demand (|F_d,i| > ``f_demand_on``, ``fd`` the
+        estimate decays with time constant ``contact_memory_s`` (45 ms): a longer memory keeps a bounce damped
+        through its flight phase, but it also brakes a tool that loses its support on purpose (PI's pins
+        sinking into the holes: 23/30 expert successes at 0.5 s, 27/30 at 0.1 s, 30/30 at 45 ms).
+        On an axis with a force demand (|F_d,i| > ``f_demand_on``, ``fd`` the
         chunk's demand) and on the axis of the largest contact force (the contact normal of an axis-aligned
         surface: a pose target driven into it) the floor's excess damps the absolute velocity
         (:meth:`~.admittance.Admittance.set_contact_floor`)."""
