@@ -579,8 +579,9 @@ class VGACC:
             adm._track(xd, vd, qd, wd)
         else:
             fd = self.ramp.step(s[8:14])
+            fn = math.sqrt(fd[0] * fd[0] + fd[1] * fd[1] + fd[2] * fd[2])  # |F_d|, shared by the two below
             if self._approach is not None:
-                lim.cap = self._approach_cap(fd, filt)
+                lim.cap = self._approach_cap(fd, fn, filt)
             if self._n % self._every == 0:
                 kt = self.law.update((filt[0] - fd[0], filt[1] - fd[1], filt[2] - fd[2]), (s[8], s[9], s[10]))
                 self._k = (kt[0], kt[1], kt[2], *self._krot)
@@ -588,7 +589,7 @@ class VGACC:
                     self._contact_damping(filt, s[8:11])
             wa = w if self.adm_filter is None else self.adm_filter.step(w)
             if self._ft_on:
-                fi = self._force_integral(fd, filt)
+                fi = self._force_integral(fd, fn, filt)
             adm._step(
                 xd,
                 vd,
@@ -705,11 +706,10 @@ class VGACC:
         return self.wrench_filter.value
 
     # -- force tracking and stop response -------------------------------------------------------
-    def _force_integral(self, fd, filt) -> tuple[float, float, float]:
-        """Advance the bounded force integral φ along n = F_d/|F_d| and the tangential drag compensation ψ
-        (module docstring); returns φ·n + ψ (N)."""
+    def _force_integral(self, fd, fn: float, filt) -> tuple[float, float, float]:
+        """Advance the bounded force integral φ along n = F_d/|F_d| (``fn`` = |F_d|, N) and the tangential
+        drag compensation ψ (module docstring); returns φ·n + ψ (N)."""
         cfg = self.config
-        fn = math.sqrt(fd[0] * fd[0] + fd[1] * fd[1] + fd[2] * fd[2])
         phi = self._phi
         p0, p1, p2 = self._psi
         if fn >= cfg.f_demand_off:
@@ -745,14 +745,14 @@ class VGACC:
         self._psi = (p0, p1, p2)
         return (phi * n0 + p0, phi * n1 + p1, phi * n2 + p2)
 
-    def _approach_cap(self, fd, filt) -> tuple[float, float, float, float] | None:
+    def _approach_cap(self, fd, fn: float, filt) -> tuple[float, float, float, float] | None:
         """Guarded approach: while |F_d| ≥ ``f_demand_on`` and the filtered force along n = F_d/|F_d| is
         still ≤ ``ft_contact_force`` (no contact yet, or lifted off), the reference may move toward the
         surface, along −n, at most at ``approach_speed``. Without it a demand sent before contact (a policy's
         feed-forward 6 mm above a board, or a board lower than the pose expects) drives the reference
         K⁻¹|F_d| past the target at up to ``v_max``, and the impact (≈ v·√(K_e·M) on top of F_d: 0.25 m/s
-        into 3e4 N/m is ≈ 100 N) trips the protective stop. Returns the limiter's cap (−n, speed) or None."""
-        fn = math.sqrt(fd[0] * fd[0] + fd[1] * fd[1] + fd[2] * fd[2])
+        into 3e4 N/m is ≈ 100 N) trips the protective stop. ``fn`` = |F_d| (N). Returns the limiter's cap
+        (−n, speed) or None."""
         if fn < self.config.f_demand_on:
             return None
         n0, n1, n2 = fd[0] / fn, fd[1] / fn, fd[2] / fn
