@@ -83,6 +83,7 @@ class CCVLASharedTeleopConfig(TeleoperatorConfig):
     gripper_speed: float = 0.05  # gripper opening speed (m/s) of the open/close keys or buttons
     wrench_lpf_hz: float | None = None  # extra admittance wrench low-pass (Hz); None = sensor's
     expert: str | None = None  # scripted backend: "module:Class" of the expert (None = the task's default)
+    operator_lead: float = 1.5  # scripted operator: gain on the tool's lag behind its plan in contact (0 off)
     gamepad_index: int = 0  # gamepad backend: pygame joystick index
     deadzone: float = 0.1  # gamepad / 3D mouse dead zone (fraction of full deflection)
     channel: str = "default"  # in-process channel name; must equal --robot.channel
@@ -103,6 +104,8 @@ class CCVLASharedTeleopConfig(TeleoperatorConfig):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and np.isfinite(v) and v > 0):
                 bad.append(f"{name}={v!r} must be > 0")
+        if not (np.isfinite(self.operator_lead) and 0 <= self.operator_lead <= 3):
+            bad.append(f"operator_lead={self.operator_lead!r} must be in [0, 3] (0 = off)")
         if self.wrench_lpf_hz is not None and not self.wrench_lpf_hz > 0:
             bad.append(f"wrench_lpf_hz={self.wrench_lpf_hz!r} must be > 0 or None")
         if not 0 <= self.deadzone < 1:
@@ -127,6 +130,7 @@ class CCVLASharedTeleop(Teleoperator):
             k_adm=config.k_adm,
             compensated=config.compensation,
             expert=config.expert,
+            lead_gain=config.operator_lead,
             gamepad_index=config.gamepad_index,
             deadzone=config.deadzone,
         )

@@ -16,7 +16,8 @@ plug in.
   to the hidraw device): translation → x/y/z, tilt → roll/pitch/yaw, left button close, right button open.
 * ``scripted`` — the task's scripted expert acting as the operator (headless, CI): it plans the contact
   *pose*, and as a human would it pushes the operator pose ``K_adm⁻¹ F_d`` beyond it to get the expert's
-  force.
+  force, and in contact leads the pose on the force-free axes by ``--teleop.operator_lead`` × the lag it sees
+  (friction and the contact damping drag the compliant tool millimetres behind a sliding plan).
 """
 
 from __future__ import annotations
@@ -266,6 +267,10 @@ def make_expert(task_id: str, name: str | None = None) -> Expert:
         ) from e
 
 
+LEAD_CONTACT_N = 3.0  # N, measured contact force above which the scripted operator corrects the tool's drag
+LEAD_MAX = 0.01  # m, largest per-axis drag correction of the scripted operator
+
+
 class ScriptedBackend(InputBackend):
     """The task's scripted expert as the operator. Its targets (pose, gripper, desired wrench F_d) become the
     operator pose ``x_h = x_target − K_adm⁻¹ F_d`` (a human presses the device further until the force shows),
@@ -280,11 +285,13 @@ class ScriptedBackend(InputBackend):
         expert: Expert | None = None,
         expert_name: str | None = None,
         compensated: bool = True,
+        lead_gain: float = 0.0,
     ) -> None:
         self.k_adm = float(k_adm)
         self.expert = expert
         self.expert_name = expert_name
         self.compensated = compensated
+        self.lead_gain = float(lead_gain)
 
     def reset(self, session: SimSession, rng: np.random.Generator) -> None:
         if self.expert is None:
@@ -301,7 +308,22 @@ class ScriptedBackend(InputBackend):
 
         a = np.asarray(self.expert.act(session), dtype=float)
         pos = operator_pose_for_wrench(a[:3], a[7:13], self.k_adm) if self.compensated else a[:3]
+        if self.compensated and self.lead_gain > 0:
+            pos = pos + self._drag_lead(session, a[:3], a[7:10])
         return OperatorCommand(pos=pos, quat=action_rotvec_to_quat(a[3:6]), gripper=float(a[6]))
+
+    def _drag_lead(self, session: SimSession, target: np.ndarray, force_d: np.ndarray) -> np.ndarray:
+        """What a watching operator adds to the device pose in contact: ``lead_gain`` × the tool's lag behind
+        the expert's target (m, base frame), on the axes that carry no force demand (|F_d,i| < 1 N; there
+        ``K_adm⁻¹ F_d`` is the operator's push), while the measured contact force exceeds ``LEAD_CONTACT_N``;
+        each axis clipped to ``LEAD_MAX`` m. Friction and the contact damping drag the compliant tool behind
+        a sliding target by millimetres (a 2.7 N friction on K_adm = 1000 N/m alone: 2.7 mm), more than a
+        peg's clearance; a human sees it and pushes further. Zero in free motion."""
+        if float(np.linalg.norm(session.current_wrench()[:3])) <= LEAD_CONTACT_N:
+            return np.zeros(3)
+        lag = np.asarray(target, dtype=float) - session.sim.tcp_pose()[0]
+        lead = np.clip(self.lead_gain * lag, -LEAD_MAX, LEAD_MAX)
+        return np.where(np.abs(np.asarray(force_d, dtype=float)) < 1.0, lead, 0.0)
 
 
 def make_backend(
@@ -310,12 +332,13 @@ def make_backend(
     k_adm: float,
     compensated: bool = True,
     expert: str | None = None,
+    lead_gain: float = 0.0,
     gamepad_index: int = 0,
     deadzone: float = 0.1,
 ) -> InputBackend:
     """Build a backend by name (``BACKENDS``); device packages are imported on ``connect()``."""
     if name == "scripted":
-        return ScriptedBackend(k_adm, expert_name=expert, compensated=compensated)
+        return ScriptedBackend(k_adm, expert_name=expert, compensated=compensated, lead_gain=lead_gain)
     if name == "keyboard":
         return KeyboardBackend()
     if name == "gamepad":

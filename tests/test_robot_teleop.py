@@ -66,6 +66,8 @@ def test_teleop_config_validation_and_missing_robot(tmp_path, monkeypatch):
         CCVLASharedTeleopConfig(k_adm=-1.0)
     with pytest.raises(ValueError, match="backend"):
         CCVLASharedTeleopConfig(backend="joystick")
+    with pytest.raises(ValueError, match=r"operator_lead=-0\.5 must be in \[0, 3\]"):
+        CCVLASharedTeleopConfig(operator_lead=-0.5)
     t = CCVLASharedTeleop(CCVLASharedTeleopConfig(channel="nobody"))
     t.connect()
     with pytest.raises(RuntimeError, match="no connected ccvla_ur5e_sim robot on channel 'nobody'"):

@@ -220,3 +220,64 @@ def test_replay_reproduces_demonstrated_force_and_path(rig):
     assert mae < 0.10, f"replayed normal force MAE {100 * mae:.1f} % of the demonstrated force"
     assert path_err < 0.005, f"replayed TCP path deviates by up to {1e3 * path_err:.2f} mm"
     assert not robot.protective_stop
+
+
+class _FakeSession:
+    """Just what the scripted operator's drag lead reads: the measured TCP position and contact wrench."""
+
+    def __init__(self, pos, wrench):
+        pos = np.asarray(pos, dtype=float)
+        self.sim = type("Sim", (), {"tcp_pose": lambda _self: (pos, np.array([0.0, 1.0, 0.0, 0.0]))})()
+        self._w = np.asarray(wrench, dtype=float)
+
+    def current_wrench(self):
+        return self._w
+
+
+def test_scripted_operator_leads_only_force_free_axes_in_contact():
+    from lerobot_ccvla_sim.teleop_backends import LEAD_MAX, ScriptedBackend
+
+    op = ScriptedBackend(1000.0, lead_gain=1.5)
+    target, fd = np.array([0.503, 0.100, 0.120]), np.array([0.0, 0.0, 8.0])
+    # sliding in contact, 2 mm behind in x and 1 mm in z: x leads by 1.5 × 2 mm; z carries the force demand
+    lead = op._drag_lead(_FakeSession([0.501, 0.100, 0.121], [-2.7, 0.0, 9.0]), target, fd)
+    np.testing.assert_allclose(lead, [0.003, 0.0, 0.0], atol=1e-12)
+    # free motion (no contact force): no lead, whatever the lag
+    assert not op._drag_lead(_FakeSession([0.48, 0.1, 0.15], [0.5, 0.0, 0.5]), target, fd).any()
+    # a large lag is clipped per axis
+    lead = op._drag_lead(_FakeSession([0.47, 0.13, 0.12], [-3.0, 0.0, 9.0]), target, fd)
+    np.testing.assert_allclose(lead[:2], [LEAD_MAX, -LEAD_MAX])
+    # gain 0 (the teleop's operator_lead=0) is the open-loop operator: read() adds nothing
+    assert ScriptedBackend(1000.0).lead_gain == 0.0
+
+
+def test_the_drag_lead_lets_the_teleoperated_plug_search_find_the_holes(tmp_path, monkeypatch):
+    """Scene 3 of hidden PI (seed 0): through the compliant shared teleop, friction and the contact damping
+    drag the tool a quarter turn behind the spiral, which then never crosses the holes (the open-loop operator
+    searches until the episode ends); the operator that corrects the lag it sees finds them."""
+    monkeypatch.setenv("HF_HOME", str(tmp_path / "hf"))
+    from lerobot_ccvla_sim.robot import CCVLAUR5eSim, CCVLAUR5eSimConfig
+    from lerobot_ccvla_sim.teleop import CCVLASharedTeleop, CCVLASharedTeleopConfig
+
+    robot = CCVLAUR5eSim(
+        CCVLAUR5eSimConfig(task="pi_base", image_size=16, episode_signal="none", physics_variation="hidden")
+    )
+    results = {}
+    for lead in (0.0, 1.5):
+        teleop = CCVLASharedTeleop(CCVLASharedTeleopConfig(backend="scripted", operator_lead=lead))
+        teleop.connect()
+        if not robot.is_connected:
+            robot.connect()
+        robot.reset_scene(3)
+        robot._start_episode(3)
+        for _ in range(250):  # the generator's PI episode limit: 25 s at 10 fps
+            robot.get_observation()
+            robot.send_action(teleop.get_action())
+            if teleop.operator_done or robot.protective_stop:
+                break
+        results[lead] = (robot.session.succeeded, robot.protective_stop, teleop.backend.expert.search_time)
+        teleop.disconnect()
+    robot.disconnect()
+    print(f"(success, stop, search s) by operator_lead: {results}")
+    assert results[0.0][:2] == (False, False), "the open-loop operator was expected to miss on this scene"
+    assert results[1.5][:2] == (True, False)
