@@ -7,10 +7,12 @@ import os
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
+import numpy as np
 import pytest
 import torch
 from policy_data import history_task, raw_batch, tiny_policy
 
+from lerobot_ccvla import schema
 from lerobot_ccvla.policies.ccvla.configuration_ccvla import CCVLAConfig
 from lerobot_ccvla.policies.ccvla.modeling_ccvla import (
     NEW_MODULE_PREFIXES,
@@ -505,3 +507,48 @@ def test_inference_noise_scale_scales_the_flow_start_noise(data):
 def test_inference_noise_scale_must_be_non_negative():
     with pytest.raises(ValueError, match="inference_noise_scale=-0.1"):
         CCVLAConfig(inference_noise_scale=-0.1)
+
+
+def test_savgol_matrix_keeps_quadratics_and_damps_jitter():
+    from lerobot_ccvla.policies.ccvla.chunk_smoothing import savgol_matrix
+
+    t = np.arange(20, dtype=float)
+    quad, ramp = 0.3 - 0.02 * t + 0.004 * t**2, 0.1 + 0.8 * t
+    np.testing.assert_allclose(savgol_matrix(20, 7, 2) @ quad, quad, atol=1e-12)  # the ends included
+    s = savgol_matrix(20, 7)  # the default: a local line
+    np.testing.assert_allclose(s @ ramp, ramp, atol=1e-12)  # a force ramp passes undelayed
+    np.testing.assert_allclose(s.sum(axis=1), 1.0, atol=1e-12)
+    rng = np.random.default_rng(0)
+    jitter = rng.normal(0.0, 0.01, size=(4000, 20))
+    out = jitter @ s.T
+    step = np.diff(out[:, :6], axis=1).std() / np.diff(jitter[:, :6], axis=1).std()
+    assert step < 0.2, f"step-to-step jitter over the executed actions passes {step:.2f}"
+    assert out[:, 0].std() < 0.75 * jitter.std() and out[:, 10].std() < 0.45 * jitter.std()
+    for bad, msg in (((20, 6), "odd"), ((20, 3, 3), "order 3"), ((5, 7), "longer than the chunk")):
+        with pytest.raises(ValueError, match=msg):
+            savgol_matrix(*bad)
+
+
+def test_chunk_smoothing_smooths_the_sampled_chunk_but_not_the_gripper(data):
+    """``--policy.chunk_smoothing=5``: the same start noise gives the chunk smoothed along time on the pose
+    and wrench channels (less step-to-step jitter), the gripper channel unchanged."""
+    chunk = 12
+    policy, pre, _ = tiny_policy(H, chunk=chunk, stage=2)
+    batch = pre(raw_batch(data, [0, 1]))
+    torch.manual_seed(0)
+    noise = policy.model.sample_noise((2, chunk, policy.config.max_action_dim), torch.device("cpu"))
+    raw = policy.predict_action_chunk(batch, noise=noise)
+    policy.config.chunk_smoothing = 5
+    smooth = policy.predict_action_chunk(batch, noise=noise)
+    g = schema.GRIPPER_INDEX
+    assert torch.equal(smooth[..., g], raw[..., g])
+    others = [i for i in range(raw.shape[-1]) if i != g]
+
+    def roughness(x):
+        return x[:, 2:, others] - 2 * x[:, 1:-1, others] + x[:, :-2, others]
+
+    assert roughness(smooth).abs().mean() < 0.5 * roughness(raw).abs().mean()
+    with pytest.raises(ValueError, match="chunk_smoothing=4 must be 0"):
+        CCVLAConfig(chunk_smoothing=4)
+    with pytest.raises(ValueError, match=r"chunk_smoothing=41 must be 0 .*chunk_size=40"):
+        CCVLAConfig(chunk_smoothing=41)

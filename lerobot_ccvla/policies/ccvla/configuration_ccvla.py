@@ -145,6 +145,8 @@ class CCVLAConfig(PI0Config):
     n_action_steps: int = 10
     # Inference: std of the flow-matching start noise (1 = pi0's sampling; 0 = one deterministic chunk).
     inference_noise_scale: float = 1.0
+    # Inference: window (actions, odd) of a local-line Savitzky-Golay smoothing of each chunk; 0 = off.
+    chunk_smoothing: int = 0
     # Never push to the Hub unless asked.
     push_to_hub: bool = False  # type: ignore[assignment]
 
@@ -231,6 +233,12 @@ class CCVLAConfig(PI0Config):
             raise ValueError(f"chunk_size must be >= 1, got {self.chunk_size}")
         if not (self.inference_noise_scale >= 0.0 and math.isfinite(self.inference_noise_scale)):
             raise ValueError(f"inference_noise_scale={self.inference_noise_scale} must be finite and >= 0")
+        w = self.chunk_smoothing
+        if w and not (w % 2 == 1 and 3 <= w <= self.chunk_size):
+            raise ValueError(
+                f"chunk_smoothing={self.chunk_smoothing} must be 0 (off) or an odd window in [3, chunk_size="
+                f"{self.chunk_size}]"
+            )
         if self.freeze_vlm:
             self.train_expert_only = True
         if self.state_feature_names is not None:

@@ -58,6 +58,7 @@ from safetensors.torch import load_file
 from torch import Tensor, nn
 
 from lerobot_ccvla import schema
+from lerobot_ccvla.policies.ccvla.chunk_smoothing import ChunkSmoother
 from lerobot_ccvla.policies.ccvla.configuration_ccvla import OBS_WRENCH_HISTORY, CCVLAConfig
 from lerobot_ccvla.policies.ccvla.force_encoder import ForceHistoryEncoder, RealTimeForceMapper
 from lerobot_ccvla.policies.ccvla.moe import FusionMoEResidualLinear, MoEResidualLinear
@@ -549,7 +550,15 @@ class CCVLAPolicy(PI0Policy):
             shape = (state.shape[0], self.config.chunk_size, self.config.max_action_dim)
             kwargs["noise"] = scale * self.model.sample_noise(shape, state.device)
         with self.model.force_context(*self._force_inputs(batch)):
-            return super().predict_action_chunk(batch, **kwargs)
+            chunk = super().predict_action_chunk(batch, **kwargs)
+        return self._smooth(chunk) if self.config.chunk_smoothing else chunk
+
+    def _smooth(self, chunk: Tensor) -> Tensor:
+        """``--policy.chunk_smoothing``: Savitzky–Golay along the chunk on every channel but the gripper's."""
+        if getattr(self, "_smoother", None) is None or self._smoother.length != chunk.shape[1]:
+            keep = [i for i in range(chunk.shape[-1]) if i != schema.GRIPPER_INDEX]
+            self._smoother = ChunkSmoother(chunk.shape[1], self.config.chunk_smoothing, keep)
+        return self._smoother(chunk)
 
     # ---- training -------------------------------------------------------------------------------
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
