@@ -202,3 +202,19 @@ def test_force_matters_eval_noise_scale_per_family_names_its_own_cells(tmp_path)
     for bad, msg in (("xx=1", "unknown family 'xx'"), ("pb=-1", ">= 0"), ("pb=abc", "number"), (",", ">= 0")):
         with pytest.raises(argparse.ArgumentTypeError, match=msg):
             force_matters.parse_noise_scales(bad)
+
+
+def test_force_matters_eval_chunk_smoothing_names_its_cells_and_passes_the_flag(tmp_path):
+    r = force_matters.Recipe(stage1_steps=300, stage2_steps=100)
+    smooth = force_matters.parse_smoothing("pi=7,wb=0")
+    steps = force_matters.build_plan(tmp_path, ["pi", "wb"], ["pi0"], r, 50, 1000, None, {"pi": 0.5}, smooth)
+    evals = {s.name: s for s in steps if s.name.startswith("eval/")}
+    assert set(evals) == {"eval/pi0-noise0.5-smooth7/pi_base", "eval/pi0-noise0.5-smooth7/pi_pro",
+                          "eval/pi0/wb_base", "eval/pi0/wb_ood"}  # fmt: skip
+    cmd = evals["eval/pi0-noise0.5-smooth7/pi_pro"].cmd
+    assert "--policy.chunk_smoothing=7" in cmd and "--policy.inference_noise_scale=0.5" in cmd
+    assert not any("chunk_smoothing" in a for a in evals["eval/pi0/wb_base"].cmd)
+    assert force_matters.parse_smoothing("9") == dict.fromkeys(force_matters.FAMILIES, 9.0)
+    for bad in ("pi=4", "pi=1", "2.5"):
+        with pytest.raises(argparse.ArgumentTypeError, match="odd integers >= 3"):
+            force_matters.parse_smoothing(bad)

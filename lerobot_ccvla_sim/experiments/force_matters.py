@@ -152,13 +152,17 @@ def eval_step(
     seed: int,
     r: Recipe,
     noise_scale: float | None = None,
+    smoothing: int | None = None,
 ) -> Step:
     """``lerobot-eval`` of one cell. ``noise_scale`` (None: the policy's own, π0's std 1) is passed as
-    ``--policy.inference_noise_scale`` and names the cell ``<method>-noise<scale>``, so cells evaluated at
-    different start-noise scales never overwrite each other and appear as separate rows of the table."""
+    ``--policy.inference_noise_scale`` and names the cell ``<method>-noise<scale>``, ``smoothing`` (None or 0:
+    off) as ``--policy.chunk_smoothing`` with ``-smooth<window>`` in the name, so cells evaluated with
+    different sampling settings never overwrite each other and appear as separate rows of the table."""
     label = method if noise_scale is None else f"{method}-noise{noise_scale:g}"
+    label += f"-smooth{smoothing}" if smoothing else ""
     out = work / "eval" / label / condition
     noise = [] if noise_scale is None else [f"--policy.inference_noise_scale={noise_scale}"]
+    noise += [f"--policy.chunk_smoothing={smoothing}"] if smoothing else []
     return Step(
         name=f"eval/{label}/{condition}",
         cmd=[
@@ -194,10 +198,12 @@ def build_plan(
     seed: int,
     conditions: list[str] | None = None,
     noise_scales: dict[str, float] | None = None,
+    smoothing: dict[str, float] | None = None,
 ) -> list[Step]:
     """Every step of the experiment, in the order it runs (each family: demos, trainings, evaluations).
-    ``noise_scales``: family id → evaluation start-noise scale (families not in it: the policy's own)."""
-    noise_scales = noise_scales or {}
+    ``noise_scales``: family id → evaluation start-noise scale (families not in it: the policy's own);
+    ``smoothing``: family id → ``--policy.chunk_smoothing`` window of its evaluations (not in it: off)."""
+    noise_scales, smoothing = noise_scales or {}, smoothing or {}
     steps: list[Step] = []
     budget = r.stage1_steps + r.stage2_steps
     for fam_id in families:
@@ -219,10 +225,28 @@ def build_plan(
                 if conditions is None or condition in conditions:
                     steps.append(
                         eval_step(
-                            work, fam_id, method, condition, path, episodes, seed, r, noise_scales.get(fam_id)
+                            work,
+                            fam_id,
+                            method,
+                            condition,
+                            path,
+                            episodes,
+                            seed,
+                            r,
+                            noise_scales.get(fam_id),
+                            int(smoothing.get(fam_id, 0)) or None,
                         )
                     )
     return steps
+
+
+def parse_smoothing(text: str) -> dict[str, float]:
+    """``--eval-chunk-smoothing``: one odd window for all families (``7``) or family=window pairs (0: off)."""
+    out = parse_noise_scales(text)
+    bad = {k: v for k, v in out.items() if v != 0 and not (v == int(v) and int(v) % 2 == 1 and v >= 3)}
+    if bad:
+        raise argparse.ArgumentTypeError(f"{text!r}: windows must be 0 (off) or odd integers >= 3, got {bad}")
+    return out
 
 
 def parse_noise_scales(text: str) -> dict[str, float]:
@@ -290,6 +314,13 @@ def main(argv: list[str] | None = None) -> int:
         help="lerobot-eval start-noise std (--policy.inference_noise_scale): one number or family=number "
         "pairs, e.g. wb=0,pb=1 (default: the policy's, 1); choose it on validation seeds (--seed 5000)",
     )
+    ap.add_argument(
+        "--eval-chunk-smoothing",
+        type=parse_smoothing,
+        default=None,
+        help="lerobot-eval --policy.chunk_smoothing window: one odd number or family=number pairs, e.g. pi=7 "
+        "(default: off); choose it on validation seeds like the noise scale",
+    )
     ap.add_argument("--dry-run", action="store_true", help="print the plan and exit")
     ap.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     args = ap.parse_args(argv)
@@ -315,6 +346,7 @@ def main(argv: list[str] | None = None) -> int:
         args.seed,
         args.conditions,
         args.eval_noise_scale,
+        args.eval_chunk_smoothing,
     )
     if args.dry_run:
         print(describe(steps))
