@@ -218,3 +218,28 @@ def test_force_matters_eval_chunk_smoothing_names_its_cells_and_passes_the_flag(
     for bad in ("pi=4", "pi=1", "2.5"):
         with pytest.raises(argparse.ArgumentTypeError, match="odd integers >= 3"):
             force_matters.parse_smoothing(bad)
+
+
+def test_result_table_merges_work_dirs_and_per_family_sampling(tmp_path, capsys):
+    pb, pi = tmp_path / "pb", tmp_path / "pi"
+    _cell_dir(pb, "ccvla-noise1-smooth7", "pb_base", [{"seed": s, "success": 1.0} for s in (1, 2)], pc=100.0)
+    _cell_dir(pb, "ccvla", "pb_base", [{"seed": s, "success": 0.0} for s in (1, 2)], pc=0.0)
+    _cell_dir(
+        pi, "ccvla-noise0.5", "pi_base", [{"seed": 1, "success": 1.0}, {"seed": 2, "success": 0.0}], pc=50.0
+    )
+    argv = [
+        str(pb),
+        str(pi),
+        "--method",
+        "ccvla-noise1-smooth7",
+        "--method",
+        "ccvla-noise0.5",
+        "--merge-sampling",
+    ]
+    assert results.main(argv) == 0
+    table = capsys.readouterr().out
+    rows = [line for line in table.splitlines() if line.startswith("| ccvla")]
+    assert len(rows) == 1 and "100 [" in rows[0] and "50 [" in rows[0] and "75.0 (2/6)" in rows[0]
+    # without picking labels, the default-sampling PB cell collides with the smoothed one
+    assert results.main([str(pb), str(pi), "--merge-sampling"]) == 2
+    assert "several cells for [('ccvla', 'pb_base')]" in capsys.readouterr().out

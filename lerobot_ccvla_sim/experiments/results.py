@@ -8,6 +8,8 @@ metrics rows (task success and no protective stop, one row per episode) and is c
 ::
 
     python -m lerobot_ccvla_sim.experiments.results outputs/exp8   # every <cell>/eval_info.json below it
+    python -m lerobot_ccvla_sim.experiments.results outputs/a outputs/b --method ccvla-noise0.5 \
+        --method ccvla-noise1-smooth7 --merge-sampling               # one row per method across work dirs
 """
 
 from __future__ import annotations
@@ -145,13 +147,50 @@ def discover(root: Path) -> list[CellResult]:
     return cells
 
 
+def base_method(label: str) -> str:
+    """``ccvla-noise0.5-smooth7`` → ``ccvla``: the method of a cell label without its sampling suffix."""
+    return label.split("-noise", 1)[0]
+
+
+def select(cells: list[CellResult], labels: list[str] | None, merge_sampling: bool) -> list[CellResult]:
+    """Keep the cells whose label is in ``labels`` (None: all); with ``merge_sampling`` name each by its base
+    method, so the sampling chosen per family becomes one row per method. Raises ``ValueError`` when two kept
+    cells would share a (method, condition) slot."""
+    kept = [c for c in cells if labels is None or c.method in labels]
+    if merge_sampling:
+        kept = [CellResult(**{**c.__dict__, "method": base_method(c.method)}) for c in kept]
+    seen: dict[tuple[str, str], int] = {}
+    for c in kept:
+        seen[(c.method, c.condition)] = seen.get((c.method, c.condition), 0) + 1
+    clash = sorted(k for k, n in seen.items() if n > 1)
+    if clash:
+        raise ValueError(f"several cells for {clash}: pick one label per method and condition with --method")
+    return kept
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("root", type=Path, help="experiment folder with eval/<method>/<condition>/ cells")
+    ap.add_argument("roots", type=Path, nargs="+", help="experiment folders with eval/<method>/<condition>/")
+    ap.add_argument(
+        "--method",
+        action="append",
+        default=None,
+        help="keep only this cell label (e.g. ccvla-noise0.5); repeat for several (default: every cell)",
+    )
+    ap.add_argument(
+        "--merge-sampling",
+        action="store_true",
+        help="one row per method: ccvla-noise0.5 and ccvla-noise1-smooth7 both count as ccvla",
+    )
     args = ap.parse_args(argv)
-    cells = discover(args.root)
+    cells = [c for root in args.roots for c in discover(root)]
+    try:
+        cells = select(cells, args.method, args.merge_sampling)
+    except ValueError as e:
+        print(e)
+        return 2
     if not cells:
-        print(f"no eval/<method>/<condition>/metrics.jsonl under {args.root}")
+        print(f"no eval/<method>/<condition>/metrics.jsonl under {', '.join(map(str, args.roots))}")
         return 1
     print(format_table(cells))
     return 0
