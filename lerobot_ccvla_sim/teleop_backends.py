@@ -269,6 +269,7 @@ def make_expert(task_id: str, name: str | None = None) -> Expert:
 
 LEAD_CONTACT_N = 3.0  # N, measured contact force above which the scripted operator corrects the tool's drag
 LEAD_MAX = 0.01  # m, largest per-axis drag correction of the scripted operator
+LEAD_FREE_AXIS_N = 1.0  # N, |F_d,i| below which an axis carries no operator push (K_adm⁻¹ F_d) and may lead
 
 
 class ScriptedBackend(InputBackend):
@@ -314,16 +315,17 @@ class ScriptedBackend(InputBackend):
 
     def _drag_lead(self, session: SimSession, target: np.ndarray, force_d: np.ndarray) -> np.ndarray:
         """What a watching operator adds to the device pose in contact: ``lead_gain`` × the tool's lag behind
-        the expert's target (m, base frame), on the axes that carry no force demand (|F_d,i| < 1 N; there
-        ``K_adm⁻¹ F_d`` is the operator's push), while the measured contact force exceeds ``LEAD_CONTACT_N``;
-        each axis clipped to ``LEAD_MAX`` m. Friction and the contact damping drag the compliant tool behind
-        a sliding target by millimetres (a 2.7 N friction on K_adm = 1000 N/m alone: 2.7 mm), more than a
-        peg's clearance; a human sees it and pushes further. Zero in free motion."""
+        the expert's target (m, base frame), on the axes that carry no force demand (|F_d,i| <
+        ``LEAD_FREE_AXIS_N``; elsewhere ``K_adm⁻¹ F_d`` is the operator's push), while the measured contact
+        force exceeds ``LEAD_CONTACT_N``; each axis clipped to ``LEAD_MAX`` m. Friction and the contact
+        damping drag the compliant tool behind a sliding target by millimetres (a 2.7 N friction on
+        K_adm = 1000 N/m alone: 2.7 mm), more than a peg's clearance; a human sees it and pushes further.
+        Zero in free motion."""
         if float(np.linalg.norm(session.current_wrench()[:3])) <= LEAD_CONTACT_N:
             return np.zeros(3)
         lag = np.asarray(target, dtype=float) - session.sim.tcp_pose()[0]
         lead = np.clip(self.lead_gain * lag, -LEAD_MAX, LEAD_MAX)
-        return np.where(np.abs(np.asarray(force_d, dtype=float)) < 1.0, lead, 0.0)
+        return np.where(np.abs(np.asarray(force_d, dtype=float)) < LEAD_FREE_AXIS_N, lead, 0.0)
 
 
 def make_backend(

@@ -198,7 +198,7 @@ def build_plan(
     seed: int,
     conditions: list[str] | None = None,
     noise_scales: dict[str, float] | None = None,
-    smoothing: dict[str, float] | None = None,
+    smoothing: dict[str, int] | None = None,
 ) -> list[Step]:
     """Every step of the experiment, in the order it runs (each family: demos, trainings, evaluations).
     ``noise_scales``: family id → evaluation start-noise scale (families not in it: the policy's own);
@@ -234,19 +234,19 @@ def build_plan(
                             seed,
                             r,
                             noise_scales.get(fam_id),
-                            int(smoothing.get(fam_id, 0)) or None,
+                            smoothing.get(fam_id) or None,
                         )
                     )
     return steps
 
 
-def parse_smoothing(text: str) -> dict[str, float]:
+def parse_smoothing(text: str) -> dict[str, int]:
     """``--eval-chunk-smoothing``: one odd window for all families (``7``) or family=window pairs (0: off)."""
     out = parse_noise_scales(text)
     bad = {k: v for k, v in out.items() if v != 0 and not (v == int(v) and int(v) % 2 == 1 and v >= 3)}
     if bad:
         raise argparse.ArgumentTypeError(f"{text!r}: windows must be 0 (off) or odd integers >= 3, got {bad}")
-    return out
+    return {k: int(v) for k, v in out.items()}
 
 
 def parse_noise_scales(text: str) -> dict[str, float]:

@@ -17,7 +17,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from dataclasses import dataclass
+from collections import Counter
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from lerobot_ccvla_sim.metrics_log import read_metrics
@@ -158,11 +159,8 @@ def select(cells: list[CellResult], labels: list[str] | None, merge_sampling: bo
     cells would share a (method, condition) slot."""
     kept = [c for c in cells if labels is None or c.method in labels]
     if merge_sampling:
-        kept = [CellResult(**{**c.__dict__, "method": base_method(c.method)}) for c in kept]
-    seen: dict[tuple[str, str], int] = {}
-    for c in kept:
-        seen[(c.method, c.condition)] = seen.get((c.method, c.condition), 0) + 1
-    clash = sorted(k for k, n in seen.items() if n > 1)
+        kept = [replace(c, method=base_method(c.method)) for c in kept]
+    clash = sorted(k for k, n in Counter((c.method, c.condition) for c in kept).items() if n > 1)
     if clash:
         raise ValueError(f"several cells for {clash}: pick one label per method and condition with --method")
     return kept

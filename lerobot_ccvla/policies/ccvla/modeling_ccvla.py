@@ -555,9 +555,10 @@ class CCVLAPolicy(PI0Policy):
 
     def _smooth(self, chunk: Tensor) -> Tensor:
         """``--policy.chunk_smoothing``: Savitzky–Golay along the chunk on every channel but the gripper's."""
-        if getattr(self, "_smoother", None) is None or self._smoother.length != chunk.shape[1]:
+        key = (chunk.shape[1], self.config.chunk_smoothing)  # rebuilt if the flag changes after loading
+        if getattr(self, "_smoother_key", None) != key:
             keep = [i for i in range(chunk.shape[-1]) if i != schema.GRIPPER_INDEX]
-            self._smoother = ChunkSmoother(chunk.shape[1], self.config.chunk_smoothing, keep)
+            self._smoother, self._smoother_key = ChunkSmoother(*key, keep), key
         return self._smoother(chunk)
 
     # ---- training -------------------------------------------------------------------------------
