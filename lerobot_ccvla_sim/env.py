@@ -10,7 +10,8 @@ that ``gym.make`` adds (``max_episode_steps``). ``info`` carries ``is_success``,
 see :mod:`lerobot_ccvla_sim.session`) and, at the end of an episode, ``episode_metrics`` (a dict of floats,
 with ``faults.<class>`` counts when there were faults). Since ``lerobot-eval`` keeps only rewards and
 success, the env also appends every finished episode's metrics as one JSON line to ``metrics_path``
-(see :mod:`.metrics_log`).
+(see :mod:`.metrics_log`), and, with ``trace_path``, its force profile as one line of
+:func:`episode_trace` (the paper's Fig. 7 plots them).
 
 Fault studies: ``reset(options={"ft_faults": [FTFault or dict, ...]})`` plans F/T faults for that episode
 (:class:`lerobot_ccvla_sim.ft_sensor.FTFault`; times in s since the reset),
@@ -20,6 +21,8 @@ records the last good reading instead.
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -28,7 +31,7 @@ from gymnasium import spaces
 
 from lerobot_ccvla import schema
 from lerobot_ccvla.control import VGACCConfig
-from lerobot_ccvla_sim.metrics_log import EpisodeMetricsLog
+from lerobot_ccvla_sim.metrics_log import EpisodeMetricsLog, append_line
 from lerobot_ccvla_sim.session import SessionConfig, SimSession
 from lerobot_ccvla_sim.sim_core import SimConfig
 from lerobot_ccvla_sim.tasks import canonical_task_id, make_task
@@ -39,6 +42,23 @@ ACTION_LOW = np.array(
 ACTION_HIGH = np.array(
     [1.0, 1.0, 1.5, np.pi, np.pi, np.pi, schema.GRIPPER_MAX_WIDTH, 150, 150, 150, 15, 15, 15], np.float32
 )
+
+
+def episode_trace(profiles: dict[str, list], protective_stop: bool) -> dict[str, Any]:
+    """One episode's force profile from the session's 100 Hz ``profiles``: ``t`` (s since the reset), the
+    measured z force low-passed by VG-ACC's filter (what the protective stop watches) ``fz`` and the demanded
+    ``fz_d`` (N, base frame; + = the surface pushing up on the tool), rounded to 0.01 s / 0.1 N, and whether
+    the episode ended in a protective stop (at its last sample)."""
+    t = np.asarray(profiles["t"], dtype=float)
+    fz = np.asarray([w[2] for w in profiles["wrench_filtered"]], dtype=float)
+    fz_d = np.asarray([w[2] for w in profiles["wrench_d"]], dtype=float)
+    t0 = float(t[0]) if len(t) else 0.0
+    return {
+        "t": np.round(t - t0, 2).tolist(),
+        "fz": np.round(fz, 1).tolist(),
+        "fz_d": np.round(fz_d, 1).tolist(),
+        "protective_stop": bool(protective_stop),
+    }
 
 
 class CCVLASimEnv(gym.Env):
@@ -60,6 +80,7 @@ class CCVLASimEnv(gym.Env):
         ft_noise_std: float = 0.0,
         metrics_path: str | None = None,
         physics_variation: str = "none",
+        trace_path: str | None = None,
     ) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
@@ -73,7 +94,9 @@ class CCVLASimEnv(gym.Env):
             history_period_s=history_period_s,
             sim=SimConfig(image_size=image_size, ft_noise_std=ft_noise_std),
             controller=VGACCConfig(mode=controller_mode),
+            log_profiles=trace_path is not None,
         )
+        self._trace_path = trace_path
         self.session = SimSession(self._task, cfg)
         self.task_description = self._task.info.description
         # lerobot-eval reads `task_description` and `task` from every sub-env (call/get_attr); in an
@@ -135,6 +158,12 @@ class CCVLASimEnv(gym.Env):
         metrics = self.episode_metrics()
         if not self._episode_done:
             self._metrics_log.write(metrics, seed=self._episode_seed)
+            if self._trace_path:
+                Path(self._trace_path).parent.mkdir(parents=True, exist_ok=True)
+                trace = episode_trace(self.session.profiles, self.session.protective_stop)
+                append_line(
+                    self._trace_path, json.dumps({"task": self.task_id, "seed": self._episode_seed, **trace})
+                )
             self._episode_done = True
         return metrics
 

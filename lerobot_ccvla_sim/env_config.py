@@ -61,6 +61,8 @@ class CCVLASimEnvConfig(EnvConfig):
     metrics_path: str | None = (
         None  # JSONL file for per-episode metrics (None: $CCVLA_METRICS_DIR or outputs/)
     )
+    # JSONL file for per-episode force profiles (z force at 100 Hz, F_d, stop; for plots), None: off
+    trace_path: str | None = None
     render_mode: str = "rgb_array"  # for lerobot-eval's videos
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(default_factory=dict)
@@ -125,6 +127,7 @@ class CCVLASimEnvConfig(EnvConfig):
             "ft_noise_std": self.ft_noise_std,
             "physics_variation": self.physics_variation,
             "metrics_path": self.metrics_path,
+            "trace_path": self.trace_path,
             "render_mode": self.render_mode,
         }
         if self.episode_length is not None:

@@ -330,12 +330,15 @@ class SimSession:
         self._action_tick = 0
         self.peak_force = 0.0
         self.max_filtered_force = 0.0
-        self.profiles = {k: [] for k in ("t", "wrench", "wrench_d", "stiffness", "tcp", "ref", "target")}
+        self.profiles = {
+            k: [] for k in ("t", "wrench", "wrench_filtered", "wrench_d", "stiffness", "tcp", "ref", "target")
+        }
 
     def _log(self, out, w: np.ndarray) -> None:
         p = self.profiles
         p["t"].append(self.sim.time)
         p["wrench"].append(np.array(w))
+        p["wrench_filtered"].append(np.array(self.controller.filtered_wrench))
         p["wrench_d"].append(np.array(out.wrench_d))
         p["stiffness"].append(np.array(out.stiffness))
         p["tcp"].append(self.sim.tcp_pose()[0])

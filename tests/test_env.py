@@ -182,3 +182,37 @@ def test_metrics_rows_of_concurrent_writers_stay_whole(tmp_path):
         mine = [r for r in rows if r["pid"] == pid]
         assert [r["episode"] for r in mine] == list(range(40)) == [r["seed"] for r in mine]
         assert all(r["blob"] == f"{r['episode']}:" + "x" * 70_000 for r in mine)
+
+
+def test_trace_path_writes_each_episodes_100hz_force_profile(tmp_path):
+    """``--env.trace_path``: one JSONL line per finished episode with the filtered measured and the demanded
+    z force at 100 Hz (what the Fig. 7 plot draws); the samples are the session's own filtered profile."""
+    from lerobot_ccvla_sim.experts import make_expert
+
+    trace = tmp_path / "trace.jsonl"
+    env = _make("pb_base", metrics_path=str(tmp_path / "m.jsonl"), trace_path=str(trace))
+    try:
+        inner = env.unwrapped
+        env.reset(seed=1000)
+        expert = make_expert("pb_base")
+        expert.reset(inner.session, inner.session.operator_rng)
+        steps = 0
+        while not expert.done and steps < 120:
+            _, _, terminated, _, _ = env.step(expert.act(inner.session).astype(np.float32))
+            steps += 1
+            if terminated:
+                break
+        logged = np.array([w[2] for w in inner.session.profiles["wrench_filtered"]])
+        env.reset(seed=1001)  # the first episode ends here (logged at reset when it did not terminate)
+        env.step(inner.session.hold_action())
+    finally:
+        env.close()  # ends the second one
+    rows = [json.loads(line) for line in trace.read_text().splitlines()]
+    assert [r["seed"] for r in rows] == [1000, 1001]
+    first = rows[0]
+    assert len(first["t"]) == len(first["fz"]) == len(first["fz_d"]) == len(logged) == steps * 10
+    np.testing.assert_allclose(np.diff(first["t"]), 0.01, atol=0.006)
+    np.testing.assert_allclose(first["fz"], logged, atol=0.051)
+    assert max(abs(f) for f in first["fz"]) > 10.0  # the press shows
+    assert first["protective_stop"] is False
+    assert len(rows[1]["fz"]) == 10

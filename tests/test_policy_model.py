@@ -552,3 +552,52 @@ def test_chunk_smoothing_smooths_the_sampled_chunk_but_not_the_gripper(data):
         CCVLAConfig(chunk_smoothing=4)
     with pytest.raises(ValueError, match=r"chunk_smoothing=41 must be 0 .*chunk_size=40"):
         CCVLAConfig(chunk_smoothing=41)
+
+
+def test_wrench_label_lead_trains_the_wrench_on_later_frames(monkeypatch):
+    """``--policy.wrench_label_lead=2``: lerobot loads chunk + 2 action frames; the model is trained on the
+    chunk's poses and gripper and on the wrench recorded 2 frames later; the chunk's own padding is kept."""
+    lead = 2
+    data = history_task(4, H, T + lead, 16, seed=1)
+    policy, pre, _ = tiny_policy(H, chunk=T, stage=2, wrench_label_lead=lead)
+    assert policy.config.action_delta_indices == list(range(T + lead))
+    raw = raw_batch(data, range(4))
+    raw["action_is_pad"][1, T - 1 :] = True
+    raw["action"][..., 7:] += torch.arange(T + lead, dtype=raw["action"].dtype)[None, :, None]  # a ramp
+    batch = pre(raw)
+    seen = {}
+
+    def fake_forward(images, img_masks, lang_tokens, lang_masks, state, actions, noise, time):
+        seen["actions"] = actions.clone()
+        return torch.ones(actions.shape[0], T, policy.config.max_action_dim)
+
+    monkeypatch.setattr(policy.model, "forward", fake_forward)
+    _, info = policy.forward(batch)
+    got, full = seen["actions"][..., :13], batch["action"]
+    assert got.shape == (4, T, 13)
+    torch.testing.assert_close(got[..., :7], full[:, :T, :7])
+    torch.testing.assert_close(got[..., 7:], full[:, lead : lead + T, 7:])
+    assert not torch.allclose(got[..., 7:], full[:, :T, 7:])  # really shifted
+    # padding = the chunk's: sample 1 has T - 1 valid frames, the others T
+    per_sample, _ = policy.forward(batch, reduction="none")
+    torch.testing.assert_close(per_sample, torch.ones(4))
+    with pytest.raises(ValueError, match=r"chunk_size \+ lead = 6"):
+        policy.forward({**batch, "action": batch["action"][:, :T]})
+    with pytest.raises(ValueError, match="wrench_label_lead=-1 must be an int"):
+        CCVLAConfig(wrench_label_lead=-1)
+
+
+def test_cpu_preset_sits_between_tiny_and_small_and_trains_a_step():
+    """``--policy.model_size=cpu``: 96 px images by default, ≈ 2.5× tiny's parameters, ByT5 only; one real
+    forward/backward on a history-task batch."""
+    policy, pre, _ = tiny_policy(H, image_size=96, chunk=T, stage=2, model_size="cpu")
+    tiny, _, _ = tiny_policy(H, image_size=96, chunk=T, stage=2)
+    assert CCVLAConfig(model_size="cpu").image_resolution == (96, 96)
+    n_cpu, n_tiny = count_parameters(policy), count_parameters(tiny)
+    assert 2.0 * n_tiny < n_cpu < 1.5e6
+    data = history_task(4, H, T, 96, seed=2)
+    loss, _ = _forward(policy, pre(raw_batch(data, range(4))))
+    loss.backward()
+    assert torch.isfinite(loss)
+    with pytest.raises(ValueError, match="model_size='cpu' has a 384-token vocabulary"):
+        CCVLAConfig(model_size="cpu", tokenizer_name="google/paligemma-3b-pt-224")

@@ -77,6 +77,7 @@ class Recipe:
     num_workers: int = 1
     history_len: int = 10  # wrench-history entries (dataset, policy, env)
     history_period_s: float = 0.1  # one history block mean (s): 10 × 0.1 s = the last second
+    wrench_label_lead: int = 0  # frames the wrench targets lead the pose targets (--policy.wrench_label_lead)
 
 
 def demo_step(work: Path, fam_id: str, fam: Family, r: Recipe) -> Step:
@@ -101,12 +102,9 @@ def demo_step(work: Path, fam_id: str, fam: Family, r: Recipe) -> Step:
     )
 
 
-def train_step(
-    work: Path, fam_id: str, name: str, variant: str, stage: int, steps: int, r: Recipe, init: Path | None
-) -> Step:
-    out = work / "train" / fam_id / name
-    cmd = [
-        console_script("lerobot-train"),
+def ccvla_policy_args(variant: str, stage: int, steps: int, r: Recipe) -> list[str]:
+    """``--policy.*`` flags of a ``ccvla``-type training (any variant) under recipe ``r``."""
+    return [
         "--policy.type=ccvla",
         f"--policy.model_size={r.model_size}",
         f"--policy.variant={variant}",
@@ -119,6 +117,28 @@ def train_step(
         f"--policy.chunk_size={r.chunk_size}",
         f"--policy.n_action_steps={r.n_action_steps}",
         f"--policy.history_len={r.history_len}",
+        f"--policy.wrench_label_lead={r.wrench_label_lead}",
+    ]
+
+
+def train_step(
+    work: Path,
+    fam_id: str,
+    name: str,
+    variant: str,
+    stage: int,
+    steps: int,
+    r: Recipe,
+    init: Path | None,
+    policy_args: list[str] | None = None,
+    s_per_step: float = TRAIN_S_PER_STEP,
+) -> Step:
+    """``lerobot-train`` of ``<work>/train/<fam_id>/<name>`` on the family's dataset; ``policy_args`` replaces
+    the ccvla flags (another policy type, e.g. lerobot's ``diffusion``), ``s_per_step`` its planned time."""
+    out = work / "train" / fam_id / name
+    cmd = [
+        console_script("lerobot-train"),
+        *(ccvla_policy_args(variant, stage, steps, r) if policy_args is None else policy_args),
         f"--dataset.repo_id=local/ccvla_{fam_id}",
         f"--dataset.root={work / 'data' / fam_id}",
         "--dataset.video_backend=pyav",
@@ -135,7 +155,7 @@ def train_step(
     # one torch thread + one loader worker = the two cores; with two threads, any other load on the machine
     # made OpenMP spin and steps 5x slower
     env = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    return Step(f"train/{fam_id}/{name}", cmd, out, steps * TRAIN_S_PER_STEP + 30, env=env)
+    return Step(f"train/{fam_id}/{name}", cmd, out, steps * s_per_step + 30, env=env)
 
 
 def pretrained(train: Step) -> Path:
@@ -153,16 +173,29 @@ def eval_step(
     r: Recipe,
     noise_scale: float | None = None,
     smoothing: int | None = None,
+    *,
+    label: str | None = None,
+    controller_mode: str | None = None,
+    trace: bool = False,
+    episode_length: int | None = None,
 ) -> Step:
     """``lerobot-eval`` of one cell. ``noise_scale`` (None: the policy's own, π0's std 1) is passed as
     ``--policy.inference_noise_scale`` and names the cell ``<method>-noise<scale>``, ``smoothing`` (None or 0:
     off) as ``--policy.chunk_smoothing`` with ``-smooth<window>`` in the name, so cells evaluated with
-    different sampling settings never overwrite each other and appear as separate rows of the table."""
-    label = method if noise_scale is None else f"{method}-noise{noise_scale:g}"
-    label += f"-smooth{smoothing}" if smoothing else ""
+    different sampling settings never overwrite each other and appear as separate rows of the table.
+
+    ``label`` names the cell instead; ``controller_mode`` is ``--env.controller_mode`` (None: VG-ACC's
+    variable mode); ``trace`` also writes the episodes' force profiles (``--env.trace_path``, next to the
+    metrics); ``episode_length`` caps the episodes (``--env.episode_length``, None: the task's)."""
+    if label is None:
+        label = method if noise_scale is None else f"{method}-noise{noise_scale:g}"
+        label += f"-smooth{smoothing}" if smoothing else ""
     out = work / "eval" / label / condition
     noise = [] if noise_scale is None else [f"--policy.inference_noise_scale={noise_scale}"]
     noise += [f"--policy.chunk_smoothing={smoothing}"] if smoothing else []
+    env = [f"--env.controller_mode={controller_mode}"] if controller_mode else []
+    env += [f"--env.trace_path={out / 'trace.jsonl'}"] if trace else []
+    env += [f"--env.episode_length={episode_length}"] if episode_length else []
     return Step(
         name=f"eval/{label}/{condition}",
         cmd=[
@@ -176,8 +209,9 @@ def eval_step(
             f"--env.history_len={r.history_len}",
             f"--env.history_period_s={r.history_period_s}",
             f"--env.metrics_path={out / 'metrics.jsonl'}",
+            *env,
             f"--eval.n_episodes={episodes}",
-            "--eval.batch_size=2",
+            f"--eval.batch_size={min(2, episodes)}",
             f"--seed={seed}",
             f"--output_dir={out}",
         ],
@@ -297,6 +331,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--seed", type=int, default=1000, help="lerobot-eval --seed (>= 1000)")
     d = Recipe()
+    ap.add_argument(
+        "--model-size",
+        choices=("tiny", "cpu"),
+        default=d.model_size,
+        help="--policy.model_size of every method",
+    )
     ap.add_argument("--stage1-steps", type=int, default=d.stage1_steps, help="CC-VLA stage I steps")
     ap.add_argument("--stage2-steps", type=int, default=d.stage2_steps, help="CC-VLA stage II steps")
     ap.add_argument("--lr", type=float, default=d.lr, help="peak learning rate (cosine decay to --decay-lr)")
@@ -306,6 +346,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--history-len", type=int, default=d.history_len, help="wrench-history entries")
     ap.add_argument(
         "--history-period-s", type=float, default=d.history_period_s, help="one history block mean (s)"
+    )
+    ap.add_argument(
+        "--wrench-label-lead",
+        type=int,
+        default=d.wrench_label_lead,
+        help="frames the wrench targets lead the pose targets in training (--policy.wrench_label_lead)",
     )
     ap.add_argument(
         "--eval-noise-scale",
@@ -327,6 +373,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.seed < 1000:
         ap.error(f"--seed {args.seed} overlaps the demonstration seeds [0, 1000): use >= 1000")
     recipe = Recipe(
+        model_size=args.model_size,
         lr=args.lr,
         decay_lr=args.decay_lr,
         chunk_size=args.chunk_size,
@@ -335,6 +382,7 @@ def main(argv: list[str] | None = None) -> int:
         stage2_steps=args.stage2_steps,
         history_len=args.history_len,
         history_period_s=args.history_period_s,
+        wrench_label_lead=args.wrench_label_lead,
     )
     work = args.work_dir.resolve()
     steps = build_plan(

@@ -72,7 +72,7 @@ def state_names_error(names: list[str], missing: list[str], history_len: int) ->
 class CCVLAConfig(PI0Config):
     """CC-VLA = pi0 + historical force encoder + real-time force mapper + sparse-MoE residual fusion."""
 
-    # Backbone size: paper (gemma_2b + gemma_300m, pi0_base weights), small (300m + 300m), tiny (CPU).
+    # Backbone size: paper (gemma_2b + gemma_300m, pi0_base weights), small (300m + 300m), cpu (0.8 M), tiny.
     model_size: str = "paper"
     # Model variant: ccvla | ccvla_no_history | ccvla_single_stage | forcevla | pi0_force_state | pi0.
     variant: str = "ccvla"
@@ -118,6 +118,8 @@ class CCVLAConfig(PI0Config):
 
     # Weight of the wrench part (6 dims) of the flow-matching loss.
     wrench_loss_weight: float = 1.0
+    # Training: the chunk's wrench targets are the recorded wrench this many frames later (0 = aligned).
+    wrench_label_lead: int = 0
 
     # Normalisation-scale floor of force channels (N), for the state's wrench and the history.
     force_scale_floor: float = 2.0
@@ -193,10 +195,10 @@ class CCVLAConfig(PI0Config):
             )
         if len(self.image_resolution) != 2 or self.image_resolution[0] != self.image_resolution[1]:
             raise ValueError(f"image_resolution must be square (H, W), got {self.image_resolution}")
-        if self.model_size == "tiny" and not str(self.tokenizer_name).startswith("builtin:"):
+        if self.model_size in ("cpu", "tiny") and not str(self.tokenizer_name).startswith("builtin:"):
             raise ValueError(
-                f"model_size='tiny' has a {PRESETS['tiny'].vocab_size}-token vocabulary and needs "
-                f"tokenizer_name='builtin:byt5', got {self.tokenizer_name!r}"
+                f"model_size={self.model_size!r} has a {PRESETS[self.model_size].vocab_size}-token "
+                f"vocabulary and needs tokenizer_name='builtin:byt5', got {self.tokenizer_name!r}"
             )
         if self.history_len < 1 or self.history_len % self.force_patch_len:
             raise ValueError(
@@ -239,12 +241,22 @@ class CCVLAConfig(PI0Config):
                 f"chunk_smoothing={self.chunk_smoothing} must be 0 (off) or an odd window in [3, chunk_size="
                 f"{self.chunk_size}]"
             )
+        if not (isinstance(self.wrench_label_lead, int) and 0 <= self.wrench_label_lead <= self.chunk_size):
+            raise ValueError(
+                f"wrench_label_lead={self.wrench_label_lead!r} must be an int in [0, chunk_size="
+                f"{self.chunk_size}] (frames)"
+            )
         if self.freeze_vlm:
             self.train_expert_only = True
         if self.state_feature_names is not None:
             self.check_state_names(self.state_feature_names)
 
     # ---- derived switches -------------------------------------------------------------------------
+    @property
+    def action_delta_indices(self) -> list[int]:
+        """Action frames loaded per sample: the chunk, plus ``wrench_label_lead`` more for the led wrench."""
+        return list(range(self.chunk_size + self.wrench_label_lead))
+
     @property
     def is_two_stage(self) -> bool:
         """True for variants trained in two stages (stage I pi0, stage II + force modules)."""

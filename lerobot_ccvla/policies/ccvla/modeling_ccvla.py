@@ -61,6 +61,7 @@ from lerobot_ccvla import schema
 from lerobot_ccvla.policies.ccvla.chunk_smoothing import ChunkSmoother
 from lerobot_ccvla.policies.ccvla.configuration_ccvla import OBS_WRENCH_HISTORY, CCVLAConfig
 from lerobot_ccvla.policies.ccvla.force_encoder import ForceHistoryEncoder, RealTimeForceMapper
+from lerobot_ccvla.policies.ccvla.label_lead import lead_wrench_targets
 from lerobot_ccvla.policies.ccvla.moe import FusionMoEResidualLinear, MoEResidualLinear
 from lerobot_ccvla.policies.ccvla.presets import PRESETS, build_backbone
 
@@ -567,6 +568,10 @@ class CCVLAPolicy(PI0Policy):
 
         Returns the scalar loss (``reduction="mean"``) or per-sample losses ``(B,)`` (``"none"``).
         """
+        c = self.config
+        if c.wrench_label_lead:
+            wrench = self._action_parts(c.output_features[ACTION].shape[0])["wrench"]
+            batch = lead_wrench_targets(batch, wrench, c.chunk_size, c.wrench_label_lead)
         images, img_masks = self._preprocess_images(batch)
         lang_tokens, lang_masks = batch[OBS_LANGUAGE_TOKENS], batch[OBS_LANGUAGE_ATTENTION_MASK]
         state = self.prepare_state(batch)

@@ -7,6 +7,9 @@ Three sizes (``--policy.model_size``):
 * ``small``: ``gemma_300m`` + ``gemma_300m`` with the multi-modal projector sized to the 1024-wide
   VLM (lerobot's own ``gemma_300m`` preset keeps a 2048-wide projector and crashes in forward).
   Keeps the PaliGemma vocabulary, so the PaliGemma tokenizer works; weights are not pi0_base's.
+* ``cpu``: ≈ 0.8 M parameters, still minutes of training on two CPU cores (≈ 1.8× tiny's step time on
+  synthetic batches): a 2-layer, 64-wide vision tower on 96 px images (12 px patches), 3-layer, 96-wide towers
+  and the ByT5 vocabulary.
 * ``tiny``: a few hundred thousand parameters for CPU tests, with a file-free ByT5 vocabulary (384).
 
 The non-stock sizes reuse every method of lerobot's backbone and only replace its ``__init__``,
@@ -22,7 +25,7 @@ from lerobot.policies.pi_gemma import PaliGemmaForConditionalGenerationWithPiGem
 from torch import nn
 from transformers.models.auto import CONFIG_MAPPING
 
-MODEL_SIZES = ("paper", "small", "tiny")
+MODEL_SIZES = ("paper", "small", "cpu", "tiny")
 PALIGEMMA_VOCAB = 257152
 BYT5_VOCAB = 384  # transformers.ByT5Tokenizer(): 256 bytes + 3 specials + 125 extra ids
 
@@ -63,8 +66,10 @@ SIGLIP_SO400M = VisionSpec(
 )
 
 
-def _tiny_gemma(width: int) -> GemmaConfig:
-    return GemmaConfig(width=width, depth=2, mlp_dim=2 * width, num_heads=8, num_kv_heads=1, head_dim=8)
+def _tiny_gemma(width: int, depth: int = 2, head_dim: int = 8) -> GemmaConfig:
+    return GemmaConfig(
+        width=width, depth=depth, mlp_dim=2 * width, num_heads=8, num_kv_heads=1, head_dim=head_dim
+    )
 
 
 PRESETS: dict[str, BackboneSpec] = {
@@ -83,6 +88,14 @@ PRESETS: dict[str, BackboneSpec] = {
         vision=SIGLIP_SO400M,
         default_image_size=224,
         default_tokenizer="google/paligemma-3b-pt-224",
+    ),
+    "cpu": BackboneSpec(
+        vlm=_tiny_gemma(96, depth=3, head_dim=12),
+        expert=_tiny_gemma(96, depth=3, head_dim=12),
+        vocab_size=BYT5_VOCAB,
+        vision=VisionSpec(hidden_size=64, num_layers=2, num_heads=4, intermediate_size=128, patch_size=12),
+        default_image_size=96,
+        default_tokenizer="builtin:byt5",
     ),
     "tiny": BackboneSpec(
         vlm=_tiny_gemma(64),
