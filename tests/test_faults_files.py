@@ -69,7 +69,7 @@ def test_weights_of_another_variant_fail_with_the_mismatch_and_the_fix(ckpt, tmp
     with pytest.raises(RuntimeError, match="checkpoint does not match the ccvla config") as err:
         CCVLAPolicy.from_pretrained(mixed)
     msg = str(err.value)
-    assert "unexpected: model.action_out_proj.moe" in msg and "--policy.init_from" in msg
+    assert "unexpected: model.forcevla_fusion." in msg and "--policy.init_from" in msg
 
 
 def test_lerobot_eval_refuses_a_checkpoint_of_another_state_size(ckpt, monkeypatch):
@@ -167,7 +167,7 @@ def test_unknown_tokenizer_model_size_and_variant_name_the_choices():
     ):
         make_ccvla_pre_post_processors(cfg, dataset_stats=None)
     with pytest.raises(
-        ValueError, match=r"model_size must be one of \('paper', 'small', 'tiny'\), got 'huge'"
+        ValueError, match=r"model_size must be one of \('paper', 'small', 'cpu', 'tiny'\), got 'huge'"
     ):
         CCVLAConfig(model_size="huge")
     with pytest.raises(ValueError, match=r"variant must be one of \('ccvla', .*'pi0'\), got 'ccvla2'"):

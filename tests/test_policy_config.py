@@ -63,7 +63,10 @@ def test_variant_switches():
     assert on["ccvla"].use_history_encoder and on["ccvla"].force_modules_enabled
     assert not tiny(variant="ccvla", stage=1).force_modules_enabled  # stage I = pi0 fine-tuning
     assert on["ccvla_no_history"].force_modules_enabled and not on["ccvla_no_history"].use_history_encoder
-    assert on["forcevla"].force_modules_enabled and not on["forcevla"].use_history_encoder
+    # ForceVLA: its own FVLMoE force path, none of CC-VLA's modules, pose + gripper state, one stage
+    assert on["forcevla"].uses_fvlmoe and not on["forcevla"].force_modules_enabled
+    assert not on["forcevla"].state_includes_wrench and not on["forcevla"].is_two_stage
+    assert not any(on[v].uses_fvlmoe for v in VARIANTS if v != "forcevla")
     assert on["ccvla_single_stage"].use_history_encoder and not on["ccvla_single_stage"].is_two_stage
     assert not on["pi0_force_state"].force_modules_enabled and on["pi0_force_state"].state_includes_wrench
     assert not on["pi0"].state_includes_wrench

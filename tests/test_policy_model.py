@@ -161,7 +161,8 @@ def test_variants_use_force_where_they_should(data, variant, stage):
     m = policy.model
     has_history = variant in ("ccvla_single_stage", "ccvla")
     assert (m.force_history_encoder is not None) == has_history
-    assert (m.force_rt_mapper is not None) == (variant not in ("pi0", "pi0_force_state"))
+    assert (m.force_rt_mapper is not None) == (variant not in ("pi0", "pi0_force_state", "forcevla"))
+    assert (m.forcevla_fusion is not None) == (variant == "forcevla")
     opt = torch.optim.SGD(policy.get_optim_params(), lr=0.5)
     loss, _ = _forward(policy, pre(raw_batch(data, range(8))))
     loss.backward()
@@ -279,9 +280,14 @@ def test_batched_eval_moe_matches_sparse_path():
     assert not torch.allclose(sparse, linear(x))  # the residual is live
 
 
-def _stage2_step(data, gradient_checkpointing: bool) -> tuple[CCVLAPolicy, torch.Tensor, dict, dict]:
+def _stage2_step(
+    data, gradient_checkpointing: bool, variant: str = "ccvla"
+) -> tuple[CCVLAPolicy, torch.Tensor, dict, dict]:
     """Stage-II loss, loss dict and gradients on a fixed batch, noise and (non-zero) weights."""
-    policy, pre, _ = tiny_policy(H, chunk=T, stage=2, seed=3, gradient_checkpointing=gradient_checkpointing)
+    stage = 1 if variant == "forcevla" else 2
+    policy, pre, _ = tiny_policy(
+        H, chunk=T, stage=stage, seed=3, variant=variant, gradient_checkpointing=gradient_checkpointing
+    )
     gen = torch.Generator().manual_seed(7)
     with torch.no_grad():  # leave the zero-initialised fusion / expert outputs behind
         for p in policy.parameters():
@@ -313,6 +319,18 @@ def test_stage2_gradient_checkpointing_matches_plain_backward(data):
     assert any(n.startswith("model.force_history_encoder.") and g.abs().sum() > 0 for n, g in grads1.items())
     # the recomputation during backward leaves no routing state behind
     assert ckpt.model.action_out_proj.router_context is None
+
+
+def test_forcevla_gradient_checkpointing_matches_plain_backward(data):
+    """The FVLMoE guidance is pinned for backward's recomputation of ``action_out_proj``."""
+    _, loss0, _, grads0 = _stage2_step(data, gradient_checkpointing=False, variant="forcevla")
+    ckpt, loss1, _, grads1 = _stage2_step(data, gradient_checkpointing=True, variant="forcevla")
+    torch.testing.assert_close(loss1, loss0, rtol=1e-5, atol=1e-6)
+    assert grads1.keys() == grads0.keys()
+    for name, grad in grads0.items():
+        torch.testing.assert_close(grads1[name], grad, rtol=1e-4, atol=1e-6, msg=name)
+    assert grads1["model.forcevla_fusion.force_in_proj.bias"].abs().sum() > 0  # (this data: wrench = mean)
+    assert ckpt.model.action_out_proj.guidance is None
 
 
 def test_loading_weights_keeps_the_users_logging_settings(tmp_path, caplog):
@@ -601,3 +619,47 @@ def test_cpu_preset_sits_between_tiny_and_small_and_trains_a_step():
     assert torch.isfinite(loss)
     with pytest.raises(ValueError, match="model_size='cpu' has a 384-token vocabulary"):
         CCVLAConfig(model_size="cpu", tokenizer_name="google/paligemma-3b-pt-224")
+
+
+def test_forcevla_fuses_a_force_token_with_the_vlm_output_and_starts_as_pi0(data, monkeypatch):
+    """``variant=forcevla`` (FVLMoE): the untrained fusion adds exactly nothing (same chunk as pi0's path);
+    its guidance is the last chunk-length tokens of one attention + sparse-MoE block over [VLM output tokens,
+    force token]; the MoE's balance and z-losses enter the loss. (That the trained chunk follows the wrench:
+    ``test_variants_use_force_where_they_should``.)"""
+    from lerobot_ccvla.policies.ccvla.presets import PRESETS
+
+    policy, pre, _ = tiny_policy(H, chunk=T, variant="forcevla", stage=1, moe_balance_loss_weight=0.5)
+    m = policy.model
+    assert m.force_history_encoder is None and m.force_fusion_proj is None
+    batch = pre(raw_batch(data, range(2)))
+    noise = torch.randn(2, T, policy.config.max_action_dim)
+    seen = {}
+    fusion_forward = m.forcevla_fusion.forward
+
+    def spy(prefix_out, prefix_valid, wrench, horizon):
+        out = fusion_forward(prefix_out, prefix_valid, wrench, horizon)
+        seen.update(prefix=prefix_out.shape, valid=prefix_valid.shape, wrench=wrench.clone(), out=out.shape)
+        return out
+
+    monkeypatch.setattr(m.forcevla_fusion, "forward", spy)
+    a = policy.predict_action_chunk(batch, noise=noise)
+    assert seen["prefix"][0] == 2 and seen["prefix"][2] == PRESETS["tiny"].vlm.width
+    assert seen["valid"] == seen["prefix"][:2] and seen["out"] == (2, T, PRESETS["tiny"].expert.width)
+    torch.testing.assert_close(seen["wrench"], batch["observation.state"][:, 7:13].float())
+    guided = m.action_out_proj
+    assert guided.guidance is None  # cleared after the call
+    plain = torch.nn.Linear(guided.in_features, guided.out_features)
+    plain.load_state_dict(guided.state_dict())
+    monkeypatch.undo()
+    fusion = m.forcevla_fusion
+    m.forcevla_fusion, m.action_out_proj = None, plain  # the same network without the fusion = pi0's path
+    torch.testing.assert_close(policy.predict_action_chunk(batch, noise=noise), a)
+    m.forcevla_fusion, m.action_out_proj = fusion, guided
+
+    loss, info = _forward(policy, pre(raw_batch(data, range(8))))
+    assert info["moe_balance_loss"] > 0 and "expert_load_0" in info
+    assert loss.item() == pytest.approx(
+        info["loss_fm"] + 0.5 * info["moe_balance_loss"] + 0.001 * info["moe_z_loss"], rel=1e-5
+    )
+    loss.backward()
+    assert m.forcevla_fusion.out_proj.weight.grad.abs().sum() > 0

@@ -81,7 +81,7 @@ def test_methods_table_names_what_each_sees_and_how_it_runs():
     table = reproduce.methods_table()
     for m in reproduce.METHODS.values():
         assert m.label in table
-    assert table.count("position control") == 4 and "VG-ACC (variable K, F_d)" in table
+    assert table.count("position control") == 4 and table.count("VG-ACC (variable K") == 5
 
 
 @pytest.mark.timeout(900)

@@ -79,35 +79,41 @@ METHODS: dict[str, Method] = {
         "dp",
         "position",
         "2 cameras, pose + gripper + wrench + 1 s wrench history (state)",
-        "13-D chunk",
+        "pose + gripper + wrench chunk",
     ),
-    "pi0": Method("π0", "pi0", "position", "2 cameras, task text, pose + gripper", "13-D chunk"),
+    "pi0": Method(
+        "π0", "pi0", "position", "2 cameras, task text, pose + gripper", "pose + gripper + wrench chunk"
+    ),
     "pi0_force": Method(
-        "π0 with force", "pi0_force", "position", "π0's + the current wrench in the state", "13-D chunk"
+        "π0 with force",
+        "pi0_force",
+        "position",
+        "π0's + the current wrench in the state",
+        "pose + gripper + wrench chunk",
     ),
     "forcevla": Method(
-        "ForceVLA-like",
+        "ForceVLA",
         "forcevla",
         "position",
-        "π0's + current wrench → sparse-MoE residual (one stage, no history)",
-        "13-D chunk",
+        "π0's + a current-wrench token fused with the VLM output tokens by a sparse MoE (FVLMoE; one stage)",
+        "pose + gripper + wrench chunk",
     ),
     "ccvla": Method(
         "CC-VLA",
         "ccvla",
         "variable",
         "π0's + current wrench + 1 s wrench history → sparse-MoE residual (two stages)",
-        "13-D chunk",
+        "pose + gripper + wrench chunk",
     ),
     # the other reading of the baselines: the same checkpoints, chunks executed through VG-ACC
-    "pi0+vgacc": Method("π0 + VG-ACC", "pi0", "variable", "as π0", "13-D chunk"),
+    "pi0+vgacc": Method("π0 + VG-ACC", "pi0", "variable", "as π0", "pose + gripper + wrench chunk"),
     "pi0_force+vgacc": Method(
-        "π0 with force + VG-ACC", "pi0_force", "variable", "as π0 with force", "13-D chunk"
+        "π0 with force + VG-ACC", "pi0_force", "variable", "as π0 with force", "pose + gripper + wrench chunk"
     ),
     "forcevla+vgacc": Method(
-        "ForceVLA-like + VG-ACC", "forcevla", "variable", "as ForceVLA-like", "13-D chunk"
+        "ForceVLA + VG-ACC", "forcevla", "variable", "as ForceVLA", "pose + gripper + wrench chunk"
     ),
-    "dp+vgacc": Method("DP + VG-ACC", "dp", "variable", "as DP", "13-D chunk"),
+    "dp+vgacc": Method("DP + VG-ACC", "dp", "variable", "as DP", "pose + gripper + wrench chunk"),
 }
 FIG6_METHODS = ("dp", "pi0", "pi0_force", "forcevla", "ccvla")
 EXTRA_METHODS = ("pi0+vgacc", "pi0_force+vgacc", "forcevla+vgacc", "dp+vgacc")
@@ -145,7 +151,11 @@ def methods_table() -> str:
     """Markdown: each method's input, output and how its actions run (the README's baseline table)."""
     lines = ["| method | sees | predicts | executed by |", "|---|---|---|---|"]
     for key, m in METHODS.items():
-        how = "position control (no VG-ACC)" if m.controller == "position" else "VG-ACC (variable K, F_d)"
+        how = (
+            "position control (no VG-ACC): the chunk's poses and gripper, its wrench ignored"
+            if m.controller == "position"
+            else "VG-ACC (variable K, the chunk's wrench as F_d)"
+        )
         lines.append(f"| {m.label} (`{key}`) | {m.sees} | {m.predicts} | {how} |")
     return "\n".join(lines)
 

@@ -32,7 +32,8 @@ VARIANTS: dict[str, tuple[bool, bool, bool, bool]] = {
     "ccvla": (True, True, True, True),  # the paper's model
     "ccvla_no_history": (True, False, True, True),  # ablation: no historical force encoder
     "ccvla_single_stage": (True, True, False, True),  # ablation: no multi-stage training
-    "forcevla": (True, False, False, True),  # ForceVLA-like: MoE fed by the current wrench, one stage
+    # ForceVLA: its own force path (FVLMoE over the VLM output + a force token, forcevla_fusion.py), one stage
+    "forcevla": (False, False, False, False),
     "pi0_force_state": (False, False, False, True),  # "pi0 wi F": wrench concatenated to the state
     "pi0": (False, False, False, False),  # pi0 without force (state = pose + gripper)
 }
@@ -115,6 +116,8 @@ class CCVLAConfig(PI0Config):
     moe_balance_loss_weight: float = 0.01
     # Weight of the MoE router z-loss in the training loss.
     moe_z_loss_weight: float = 0.001
+    # forcevla variant: attention heads of the FVLMoE fusion block (must divide the VLM width).
+    fvlmoe_num_heads: int = 8
 
     # Weight of the wrench part (6 dims) of the flow-matching loss.
     wrench_loss_weight: float = 1.0
@@ -267,6 +270,11 @@ class CCVLAConfig(PI0Config):
         """Whether the force encoders, the fusion projection and the MoE residual are built."""
         uses_force = VARIANTS[self.variant][0]
         return uses_force and (self.stage == 2 or not self.is_two_stage)
+
+    @property
+    def uses_fvlmoe(self) -> bool:
+        """Whether the force enters through ForceVLA's FVLMoE fusion (the ``forcevla`` variant)."""
+        return self.variant == "forcevla"
 
     @property
     def use_history_encoder(self) -> bool:

@@ -26,6 +26,10 @@ the other way round, and ``action_out_proj`` maps each action token to a velocit
    are thus picked by instruction and scene (vision-language) and by contact state (force). The
    experts' last layers are zero-initialised: the residual is exactly 0 at insertion.
 
+The ``forcevla`` baseline has none of these: ForceVLA's FVLMoE (:mod:`.forcevla_fusion`) fuses a force
+token with the VLM output tokens and adds its last chunk-length tokens to the action tokens before
+``action_out_proj`` (a :class:`GuidedActionOutProj`); the same hooks supply the prefix output.
+
 Both force paths are exact zeros at initialisation, so a stage-II model initialised from a stage-I
 checkpoint predicts exactly the stage-I chunk for the same noise. The MoE load-balancing and
 router z-losses are added to the flow-matching loss, and the expert load is logged.
@@ -61,8 +65,9 @@ from lerobot_ccvla import schema
 from lerobot_ccvla.policies.ccvla.chunk_smoothing import ChunkSmoother
 from lerobot_ccvla.policies.ccvla.configuration_ccvla import OBS_WRENCH_HISTORY, CCVLAConfig
 from lerobot_ccvla.policies.ccvla.force_encoder import ForceHistoryEncoder, RealTimeForceMapper
+from lerobot_ccvla.policies.ccvla.forcevla_fusion import FVLMoEBlock, GuidedActionOutProj
 from lerobot_ccvla.policies.ccvla.label_lead import lead_wrench_targets
-from lerobot_ccvla.policies.ccvla.moe import FusionMoEResidualLinear, MoEResidualLinear
+from lerobot_ccvla.policies.ccvla.moe import FusionMoEResidualLinear, MoEResidualLinear, SparseMoE
 from lerobot_ccvla.policies.ccvla.presets import PRESETS, build_backbone
 
 logger = logging.getLogger(__name__)
@@ -75,6 +80,7 @@ NEW_MODULE_PREFIXES = (
     "model.router_vl_norm.",
     "model.router_force_norm.",
     "model.action_out_proj.moe.",
+    "model.forcevla_fusion.",
 )
 VLM_PREFIX = "model.paligemma_with_expert.paligemma."  # the VLM incl. vision tower and projector
 # pi0 never calls its action expert's LM head (actions leave through action_out_proj): kept in checkpoints
@@ -184,11 +190,18 @@ class CCVLAPytorch(PI0Pytorch):
                 hidden_dim=config.moe_hidden_dim,
                 zero_init_output=True,
             )
+        self.forcevla_fusion: FVLMoEBlock | None = None
+        if config.uses_fvlmoe:
+            self.forcevla_fusion = FVLMoEBlock(
+                spec.vlm.width, width, config.fvlmoe_num_heads, config.moe_num_experts, config.moe_top_k,
+                config.moe_hidden_dim,
+            )  # fmt: skip
+            self.action_out_proj = GuidedActionOutProj.from_linear(self.action_out_proj)
         self._force_feature: Tensor | None = None
         self._prefix_pad_masks: Tensor | None = None
         self._fused_prefix: Tensor | None = None  # the VLM's normed prefix output of this call (B, L, W_vlm)
         self._suffix_delta: Tensor | None = None
-        if self.force_enabled:
+        if self.force_enabled or self.forcevla_fusion is not None:
             # pi0 calls the backbone's forward() directly (no module hooks); its VLM's final norm is called
             # as a module in every pass that runs the prefix, and only there
             vlm_norm = self.paligemma_with_expert.paligemma.model.language_model.norm
@@ -212,8 +225,19 @@ class CCVLAPytorch(PI0Pytorch):
         the recomputation (and the forward's ``aux`` kept), so both passes compute the same function.
         """
         layer = self.action_out_proj
-        if self.force_enabled:
+        if self.force_enabled or self.forcevla_fusion is not None:
             self._ensure_router_context()
+        if isinstance(layer, GuidedActionOutProj) and self.gradient_checkpointing_enabled and self.training:
+            guidance = layer.guidance  # cleared by force_context before backward recomputes the layer
+
+            def guided(*a: Any, **kw: Any) -> Any:
+                old, layer.guidance = layer.guidance, guidance
+                try:
+                    return func(*a, **kw)
+                finally:
+                    layer.guidance = old
+
+            return super()._apply_checkpoint(guided, *args, **kwargs)
         ctx = layer.router_context if isinstance(layer, MoEResidualLinear) else None
         if ctx is None or not (self.gradient_checkpointing_enabled and self.training):
             return super()._apply_checkpoint(func, *args, **kwargs)
@@ -237,6 +261,14 @@ class CCVLAPytorch(PI0Pytorch):
             proprio: normalised proprio state ``(B, 13)`` (the current wrench is ``[:, 7:13]``).
             history: normalised wrench history ``(B, h, 6)``, oldest first (None if unused).
         """
+        if self.forcevla_fusion is not None:  # ForceVLA: the raw (normalised) wrench becomes its force token
+            self._force_feature = proprio[:, schema.WRENCH_SLICE].float()
+            try:
+                yield
+            finally:
+                self._force_feature = self._prefix_pad_masks = self._fused_prefix = None
+                self.action_out_proj.guidance = None
+            return
         if not self.force_enabled:
             yield
             return
@@ -259,6 +291,8 @@ class CCVLAPytorch(PI0Pytorch):
     def embed_prefix(self, images, img_masks, lang_tokens, lang_masks) -> tuple[Tensor, Tensor, Tensor]:
         """pi0's prefix; also stashes its padding mask ``(B, L)`` for pooling the VLM's output."""
         embs, pad_masks, att_masks = super().embed_prefix(images, img_masks, lang_tokens, lang_masks)
+        if self.forcevla_fusion is not None:
+            self._prefix_pad_masks = pad_masks
         if self.force_enabled:
             self._prefix_pad_masks = pad_masks
             if self.config.moe_router_input == "prefix_embeddings" and self._force_feature is not None:
@@ -278,7 +312,8 @@ class CCVLAPytorch(PI0Pytorch):
         context of the chunk's prefix pass. Outside :meth:`force_context` (e.g. a gradient-checkpoint
         recomputation during backward) it does nothing.
         """
-        if self._force_feature is not None and self.config.moe_router_input == "vlm_output":
+        on_output = self.forcevla_fusion is not None or self.config.moe_router_input == "vlm_output"
+        if self._force_feature is not None and on_output:
             # only a reference: no autograd op inside a checkpointed region
             self._fused_prefix = output[0] if isinstance(output, tuple) else output
 
@@ -289,6 +324,12 @@ class CCVLAPytorch(PI0Pytorch):
         ``embed_suffix`` of the first denoising step at inference), outside any checkpointed region, so a
         gradient-checkpoint recomputation sees the same graph as the forward."""
         layer = self.action_out_proj
+        if self.forcevla_fusion is not None:  # ForceVLA: its guidance tokens, once per call
+            if self._fused_prefix is not None and self._force_feature is not None and layer.guidance is None:
+                layer.guidance = self.forcevla_fusion(
+                    self._fused_prefix, self._prefix_pad_masks, self._force_feature, self.config.chunk_size
+                )
+            return
         if self._fused_prefix is None or self._force_feature is None or layer.router_context is not None:
             return
         vl = self.router_vl_norm(self.pooled_prefix_output(self._fused_prefix))
@@ -298,6 +339,8 @@ class CCVLAPytorch(PI0Pytorch):
         """pi0's suffix; adds the fused force tokens to the state token (the router context is set by
         :meth:`_route_on_fused_prefix` once the VLM has run)."""
         embs, pad_masks, att_masks, adarms_cond = super().embed_suffix(state, noisy_actions, timestep)
+        if self.forcevla_fusion is not None:
+            self._ensure_router_context()  # inference: the prefix pass has just filled the KV cache
         if not self.force_enabled:
             return embs, pad_masks, att_masks, adarms_cond
         if self._force_feature is None:
@@ -578,13 +621,14 @@ class CCVLAPolicy(PI0Policy):
         actions = self.prepare_action(batch)
         noise = self.model.sample_noise(actions.shape, actions.device)
         time = self.model.sample_time(actions.shape[0], actions.device)
-        if isinstance(self.model.action_out_proj, MoEResidualLinear):
-            self.model.action_out_proj.aux = {}  # never report a previous call's routing
+        aux_src = self.model.forcevla_fusion.moe if c.uses_fvlmoe else self.model.action_out_proj
+        if isinstance(aux_src, MoEResidualLinear | SparseMoE):
+            aux_src.aux = {}  # never report a previous call's routing
         with self.model.force_context(*self._force_inputs(batch)):
             losses = self.model.forward(
                 images, img_masks, lang_tokens, lang_masks, state, actions, noise, time
             )
-            aux = dict(getattr(self.model.action_out_proj, "aux", {}) or {})
+            aux = dict(getattr(aux_src, "aux", {}) or {})
 
         action_dim = self.config.output_features[ACTION].shape[0]
         losses = losses[:, :, :action_dim]  # (B, T, 13)
