@@ -308,7 +308,9 @@ def parse_noise_scales(text: str) -> dict[str, float]:
     return out
 
 
-def _csv(choices: tuple[str, ...] | dict) -> callable:
+def csv_choices(choices: tuple[str, ...] | dict) -> callable:
+    """An argparse type: comma-separated values, each one of ``choices``."""
+
     def parse(text: str) -> list[str]:
         vals = [v.strip() for v in text.split(",") if v.strip()]
         bad = [v for v in vals if v not in choices]
@@ -322,12 +324,14 @@ def _csv(choices: tuple[str, ...] | dict) -> callable:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work-dir", type=Path, required=True, help="datasets, checkpoints, evaluations, logs")
-    ap.add_argument("--families", type=_csv(tuple(FAMILIES)), default=list(FAMILIES), help="pb,pi,ow,wb")
-    ap.add_argument("--methods", type=_csv(METHODS), default=list(METHODS), help="ccvla,pi0,pi0_force")
+    ap.add_argument(
+        "--families", type=csv_choices(tuple(FAMILIES)), default=list(FAMILIES), help="pb,pi,ow,wb"
+    )
+    ap.add_argument("--methods", type=csv_choices(METHODS), default=list(METHODS), help="ccvla,pi0,pi0_force")
     ap.add_argument("--episodes", type=int, default=50, help="evaluation episodes per condition")
     all_conditions = tuple(c for fam in FAMILIES.values() for c in fam.eval_conditions)
     ap.add_argument(
-        "--conditions", type=_csv(all_conditions), default=None, help="evaluate only these conditions"
+        "--conditions", type=csv_choices(all_conditions), default=None, help="evaluate only these conditions"
     )
     ap.add_argument("--seed", type=int, default=1000, help="lerobot-eval --seed (>= 1000)")
     d = Recipe()

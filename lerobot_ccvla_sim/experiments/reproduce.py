@@ -33,6 +33,7 @@ from lerobot_ccvla_sim.experiments import report
 from lerobot_ccvla_sim.experiments.force_matters import (
     FAMILIES,
     Recipe,
+    csv_choices,
     demo_step,
     eval_step,
     parse_noise_scales,
@@ -248,17 +249,6 @@ def build_plan(work: Path, plan: Plan, r: Recipe) -> list[Step]:
 QUICK = dict(demos=2, steps=(6, 4), episodes=1, episode_length=30)
 
 
-def _csv(choices: tuple[str, ...] | dict) -> callable:
-    def parse(text: str) -> list[str]:
-        vals = [v.strip() for v in text.split(",") if v.strip()]
-        bad = [v for v in vals if v not in choices]
-        if bad or not vals:
-            raise argparse.ArgumentTypeError(f"{bad or text!r}: pick from {', '.join(choices)}")
-        return vals
-
-    return parse
-
-
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work-dir", type=Path, required=True, help="datasets, checkpoints, evaluations, report")
@@ -273,10 +263,12 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"a smoke run of the same plan: {QUICK['demos']} demos, {sum(QUICK['steps'])} training steps, "
         f"{QUICK['episodes']} episode of ≤ {QUICK['episode_length']} steps per cell",
     )
-    ap.add_argument("--families", type=_csv(tuple(FAMILIES)), default=None, help="pb,pi,ow,wb (default: pb)")
+    ap.add_argument(
+        "--families", type=csv_choices(tuple(FAMILIES)), default=None, help="pb,pi,ow,wb (default: pb)"
+    )
     ap.add_argument(
         "--methods",
-        type=_csv(METHODS),
+        type=csv_choices(METHODS),
         default=None,
         help=f"rows of the comparison (default: {','.join(DEFAULT_METHODS)}; --full: {','.join(METHODS)})",
     )
