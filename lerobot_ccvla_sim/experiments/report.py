@@ -77,7 +77,8 @@ def _cell_text(c: CellResult | None) -> str:
 def _force_text(c: CellResult | None) -> str:
     if c is None:
         return ""
-    err = "—" if math.isnan(c.force_error_pct) else f"{c.force_error_pct:.1f} %"
+    # the env's error is undefined (nan) in an episode whose pad never settled on the board
+    err = "never in contact" if math.isnan(c.force_error_pct) else f"{c.force_error_pct:.1f} %"
     return f"{err} (success {_pct(c.success)}, stop {_pct(c.stop_rate)})"
 
 
@@ -228,8 +229,10 @@ def plot_fig7(work: Path, methods: list[str], path: Path) -> bool:
             ax = axes[i][j]
             for r in traces[k].get(m, []):
                 (line,) = ax.plot(r["t"], r["fz"], lw=0.7)
-                if r.get("protective_stop") and r["t"]:
-                    ax.plot(r["t"][-1], r["fz"][-1], "x", color=line.get_color(), ms=8, mew=2)
+                if (
+                    r.get("protective_stop") and r["t"]
+                ):  # the stop watches |F| (all axes): mark it on its limit
+                    ax.plot(r["t"][-1], STOP_FORCE_N, "x", color=line.get_color(), ms=8, mew=2)
             ax.axhline(WB_REFERENCE_N, color="k", ls="--", lw=0.8)
             ax.axhline(STOP_FORCE_N, color="r", ls=":", lw=0.8)
             ax.set_title(f"{method_label(m)}, {CONDITION_LABELS[k]}", fontsize=8)
@@ -237,7 +240,8 @@ def plot_fig7(work: Path, methods: list[str], path: Path) -> bool:
             ax.set_ylabel("F_z (N)", fontsize=7)
             ax.tick_params(labelsize=7)
     fig.suptitle(
-        "Fig. 7 analogue: filtered z force, first five WB trials (-- 40 N reference, : 75 N limit, x stop)",
+        "Fig. 7 analogue: filtered z force, first five WB trials (-- 40 N reference, : 75 N |F| limit, "
+        "x protective stop)",
         fontsize=9,
     )
     fig.tight_layout()
