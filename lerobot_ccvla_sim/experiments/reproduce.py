@@ -145,7 +145,7 @@ DP_ARGS = (
     "--policy.crop_shape=[84,84]",
     "--policy.push_to_hub=false",
 )
-DP_S_PER_STEP = 0.8
+DP_S_PER_STEP = 1.2  # measured: 3000 steps in ≈ 60 min on two cores
 
 
 def methods_table() -> str:
