@@ -118,7 +118,9 @@ def test_quick_reproduction_runs_end_to_end_through_the_clis(tmp_path):
         ("ccvla@fixed_high", "wb_base"),
     }
     assert all(c["episodes"] == 1 for c in data["cells"])
-    assert data["cost"]["cpu_s"] > 0 and data["cost"]["wall_s"] > 0
+    cost = data["cost"]
+    assert cost["cpu_s"] > 0 and cost["wall_s"] > 0 and cost["steps_cpu_s"] > 0
+    assert cost["steps_wall_s"] == pytest.approx(cost["wall_s"], rel=0.2)  # the steps are the call
     md = (work / "results.md").read_text()
     for title in ("Fig. 6 analogue", "Table I analogue", "Table II analogue"):
         assert title in md
@@ -127,3 +129,5 @@ def test_quick_reproduction_runs_end_to_end_through_the_clis(tmp_path):
     assert trace and len(trace[0]["fz"]) == len(trace[0]["t"]) > 100
     again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
     assert again.returncode == 0 and "ran 0 steps" in again.stdout
+    resumed = json.loads((work / "results.json").read_text())["cost"]
+    assert resumed["steps_wall_s"] == pytest.approx(cost["steps_wall_s"])  # a resumed run keeps the cost

@@ -3,7 +3,8 @@
 A plan is a list of :class:`Step`: a command and the directory it fills. The runner
 
 * runs the steps one after another (two trainings or evaluations on two cores slow each other ≈ 7×);
-* marks a finished step with ``<out_dir>/.ccvla_step_done.json`` (wall time, command) and skips it next time;
+* marks a finished step with ``<out_dir>/.ccvla_step_done.json`` (wall and CPU time, command), skips it next
+  time;
 * restarts an unfinished step cleanly: its directory is removed before it runs again, so an interrupted
   ``lerobot-train`` or ``lerobot-eval`` never leaves half a result behind that a later step could read;
 * writes each step's stdout and stderr to ``<log_dir>/<name>.log`` and shows a progress bar over the steps;
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+import resource
 import shlex
 import shutil
 import subprocess
@@ -56,6 +58,24 @@ class Step:
         return self.marker.exists()
 
 
+def children_cpu_s() -> float:
+    """CPU seconds (user + system) of this process's finished child processes."""
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def spent(steps: list[Step]) -> dict[str, float]:
+    """Wall and CPU seconds the finished steps took when they ran (from their done markers, so over every
+    call that ran part of the plan); ``cpu_s`` counts only the markers that recorded it."""
+    wall = cpu = 0.0
+    for s in steps:
+        if s.is_done():
+            done = json.loads(s.marker.read_text())
+            wall += float(done.get("wall_s", 0.0))
+            cpu += float(done.get("cpu_s", 0.0))
+    return {"steps_wall_s": wall, "steps_cpu_s": cpu}
+
+
 def _fmt_s(s: float) -> str:
     return f"{s / 60:.1f} min" if s >= 60 else f"{s:.0f} s"
 
@@ -92,17 +112,17 @@ def run_steps(steps: list[Step], log_dir: Path, progress: bool = True) -> dict[s
             if Path(s.out_dir).exists():
                 shutil.rmtree(s.out_dir)  # an interrupted run: start it again from nothing
             Path(s.out_dir).parent.mkdir(parents=True, exist_ok=True)
-            t0 = time.perf_counter()
+            t0, cpu0 = time.perf_counter(), children_cpu_s()
             with open(log, "w", encoding="utf-8") as f:
                 f.write("$ " + shlex.join(s.cmd) + "\n")
                 f.flush()
                 rc = subprocess.call(s.cmd, stdout=f, stderr=subprocess.STDOUT, env={**os.environ, **s.env})
-            wall = time.perf_counter() - t0
+            wall, cpu = time.perf_counter() - t0, children_cpu_s() - cpu0
             if rc != 0:
                 tail = log.read_text(encoding="utf-8", errors="replace")[-2000:]
                 raise StepFailed(f"step {s.name} failed (rc {rc}); log {log}:\n{tail}")
             Path(s.out_dir).mkdir(parents=True, exist_ok=True)
-            s.marker.write_text(json.dumps({"wall_s": wall, "cmd": s.cmd}, indent=1))
+            s.marker.write_text(json.dumps({"wall_s": wall, "cpu_s": cpu, "cmd": s.cmd}, indent=1))
             walls[s.name] = wall
             bar.update(1)
             tqdm.write(f"{s.name}: {_fmt_s(wall)} (planned {_fmt_s(s.estimate_s)})")

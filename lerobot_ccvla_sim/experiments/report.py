@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 import math
-import resource
 from pathlib import Path
 from typing import Any
 
@@ -42,12 +41,6 @@ TABLE2_MODES = (
     ("fixed_high", "K_high"),
     ("variable", "K_vari"),
 )
-
-
-def children_cpu_s() -> float:
-    """CPU seconds (user + system) of this process's finished child processes."""
-    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return ru.ru_utime + ru.ru_stime
 
 
 def method_label(key: str) -> str:
@@ -267,11 +260,12 @@ def write_report(work: Path, plan: dict[str, Any], cost: dict[str, float]) -> di
         ("Ablations", ablation_table(by)),
     ]
     md = [f"# Reproduction ({len(cells)} cells)", ""]
+    keys = ("steps_wall_s", "steps_cpu_s", "planned_wall_s", "wall_s")
+    minutes = {k: cost.get(k, 0.0) / 60 for k in keys}
     md.append(
-        f"Wall time {cost.get('wall_s', 0) / 60:.1f} min "
-        f"(planned {cost.get('planned_wall_s', 0) / 60:.1f} min), "
-        f"CPU time {cost.get('cpu_s', 0) / 60:.1f} min; {plan.get('episodes')} episodes per cell from seed "
-        f"{plan.get('seed')}."
+        "The plan's steps took {steps_wall_s:.1f} min of wall time, {steps_cpu_s:.1f} min of CPU time "
+        "(planned {planned_wall_s:.1f} min; this call {wall_s:.1f} min); ".format(**minutes)
+        + f"{plan.get('episodes')} episodes per cell from seed {plan.get('seed')}."
     )
     for title, body in sections:
         if body:

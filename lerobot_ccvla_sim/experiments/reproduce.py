@@ -41,7 +41,15 @@ from lerobot_ccvla_sim.experiments.force_matters import (
     pretrained,
     train_step,
 )
-from lerobot_ccvla_sim.experiments.pipeline import Step, StepFailed, console_script, describe, run_steps
+from lerobot_ccvla_sim.experiments.pipeline import (
+    Step,
+    StepFailed,
+    children_cpu_s,
+    console_script,
+    describe,
+    run_steps,
+    spent,
+)
 
 
 @dataclass(frozen=True)
@@ -331,14 +339,14 @@ def main(argv: list[str] | None = None) -> int:
     plan, recipe = resolve(args)
     work = args.work_dir.resolve()
     steps = build_plan(work, plan, recipe)
-    planned = sum(s.estimate_s for s in steps if not s.is_done())
+    planned = sum(s.estimate_s for s in steps)
     if args.dry_run:
         print(describe(steps))
         return 0
     if shutil.which(console_script("lerobot-train")) is None:
         print("lerobot-train is not on PATH: activate the project's virtualenv", file=sys.stderr)
         return 2
-    t0, cpu0 = time.perf_counter(), report.children_cpu_s()
+    t0, cpu0 = time.perf_counter(), children_cpu_s()
     rc = 0
     try:
         run_steps(steps, work / "logs", progress=args.progress)
@@ -347,9 +355,10 @@ def main(argv: list[str] | None = None) -> int:
         rc = 1
     finally:
         cost = {
-            "planned_wall_s": planned,
-            "wall_s": time.perf_counter() - t0,
-            "cpu_s": report.children_cpu_s() - cpu0,
+            "planned_wall_s": planned,  # every step of the plan, on the reference machine
+            **spent(steps),  # what the finished steps took, over every call that ran them
+            "wall_s": time.perf_counter() - t0,  # this call
+            "cpu_s": children_cpu_s() - cpu0,
         }
         out = report.write_report(work, plan_summary(plan, recipe), cost)
         print(out["markdown"])
