@@ -646,6 +646,23 @@ def test_forcevla_fuses_a_force_token_with_the_vlm_output_and_starts_as_pi0(data
     assert seen["prefix"][0] == 2 and seen["prefix"][2] == PRESETS["tiny"].vlm.width
     assert seen["valid"] == seen["prefix"][:2] and seen["out"] == (2, T, PRESETS["tiny"].expert.width)
     torch.testing.assert_close(seen["wrench"], batch["observation.state"][:, 7:13].float())
+    # the block computes only the tokens it returns: the same as running it over the whole sequence
+    blk, gen = m.forcevla_fusion, torch.Generator().manual_seed(5)
+    pre_out, valid = (
+        torch.randn(2, 12, blk.force_in_proj.out_features, generator=gen),
+        torch.ones(2, 12).bool(),
+    )
+    valid[1, 9:] = False
+    wr = torch.randn(2, 6, generator=gen)
+    with torch.no_grad():
+        torch.nn.init.normal_(blk.out_proj.weight, generator=gen)
+        x = torch.cat([pre_out, blk.force_in_proj(wr)[:, None]], 1)
+        keep = torch.cat([valid, torch.ones(2, 1).bool()], 1)
+        h = blk.attn_norm(x)
+        x = x + blk.attn(h, h, h, key_padding_mask=~keep, need_weights=False)[0]
+        full = blk.out_proj(x + blk.moe(blk.moe_norm(x), blk.moe_norm(x)))[:, -T:]
+        torch.testing.assert_close(fusion_forward(pre_out, valid, wr, T), full)
+        torch.nn.init.zeros_(blk.out_proj.weight)
     guided = m.action_out_proj
     assert guided.guidance is None  # cleared after the call
     plain = torch.nn.Linear(guided.in_features, guided.out_features)

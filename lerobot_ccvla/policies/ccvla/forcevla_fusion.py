@@ -4,8 +4,9 @@ ForceVLA treats the current 6-axis wrench as a token of its own. ``force_in_proj
 wrench to the VLM width; the token is appended to the VLM's output tokens (the prefix's last hidden states:
 image and language tokens after the VLM has fused them), and one pre-norm transformer encoder block whose MLP
 is a sparse mixture of experts fuses the sequence: self-attention over every valid token, then a top-k routed
-expert MLP per token. The block's last ``H`` output tokens (``H`` = the chunk length), projected to the action
-expert's width, are added to the action expert's output tokens before pi0's ``action_out_proj``:
+expert MLP per token (computed only for the tokens that leave the block). The block's last ``H`` output
+tokens (``H`` = the chunk length), projected to the action expert's width, are added to the action
+expert's output tokens before pi0's ``action_out_proj``:
 
     v = action_out_proj(suffix_out[:, -H:] + fused[:, -H:])
 
@@ -75,11 +76,12 @@ class FVLMoEBlock(nn.Module):
         x = torch.cat([prefix_out.float(), token], dim=1)
         valid = torch.cat([prefix_valid.bool(), prefix_valid.new_ones(b, 1, dtype=torch.bool)], dim=1)
         h = self.attn_norm(x)
-        attended, _ = self.attn(h, h, h, key_padding_mask=~valid, need_weights=False)
-        x = x + attended
+        # only the last `horizon` tokens leave the block, and after the attention every op is per token: those
+        # rows query every valid token, the MoE runs on them alone (the same output, ~L/H less work)
+        attended, _ = self.attn(h[:, -horizon:], h, h, key_padding_mask=~valid, need_weights=False)
+        x = x[:, -horizon:] + attended
         h = self.moe_norm(x)
-        x = x + self.moe(h, h)
-        return self.out_proj(x[:, -horizon:])
+        return self.out_proj(x + self.moe(h, h))
 
 
 class GuidedActionOutProj(nn.Linear):
