@@ -35,22 +35,26 @@ def test_full_plan_defines_baselines_as_the_paper_and_matches_budgets(tmp_path):
     for m, mode in (
         ("dp", "position"),
         ("pi0", "position"),
+        ("pi05", "position"),
         ("pi0_force", "position"),
         ("forcevla", "position"),
         ("ccvla", "variable"),
         ("pi0+vgacc", "variable"),
+        ("pi05+vgacc", "variable"),
     ):
         assert _flag(by[f"eval/{m}/pb_base"], "env.controller_mode") == mode
     # the same checkpoint behind π0 and π0 + VG-ACC
     assert _flag(by["eval/pi0/pb_base"], "policy.path") == _flag(by["eval/pi0+vgacc/pb_base"], "policy.path")
     # matched budgets: steps × batch equal for every method
-    for name in ("pi0", "pi0_force", "forcevla", "dp", "ccvla_single_stage"):
+    for name in ("pi0", "pi05", "pi0_force", "forcevla", "dp", "ccvla_single_stage"):
         s = by[f"train/pb/{name}"]
         assert int(_flag(s, "steps")) * int(_flag(s, "batch_size")) == budget * r.batch_size, name
     two = [by["train/pi/ccvla_no_history_stage1"], by["train/pi/ccvla_no_history_stage2"]]
     assert sum(int(_flag(s, "steps")) for s in two) == budget
     assert _flag(two[1], "policy.init_from") == str(two[0].out_dir / "checkpoints/last/pretrained_model")
     assert _flag(by["train/pb/dp"], "policy.type") == "diffusion"
+    assert _flag(by["train/pb/pi05"], "policy.type") == "ccvla_pi05"
+    assert _flag(by["train/pb/pi05"], "policy.model_size") == r.model_size  # the size every method has
     assert _flag(by["train/pb/forcevla"], "policy.variant") == "forcevla"
     # ablations where the paper has them, Table II on WB-base, force profiles for every WB cell
     assert "eval/ccvla_single_stage/pb_base" in by and "eval/ccvla_single_stage/pi_base" in by
@@ -63,10 +67,12 @@ def test_full_plan_defines_baselines_as_the_paper_and_matches_budgets(tmp_path):
         for n, s in by.items()
         if n.startswith("eval/")
     )
-    # DP gets no ccvla sampling flags
-    steps, *_ = _plan(["--families", "pb", "--methods", "dp,ccvla", "--eval-noise-scale", "pb=0.5"], tmp_path)
+    # DP and π0.5 get no ccvla sampling flags
+    argv = ["--families", "pb", "--methods", "dp,pi05,ccvla", "--eval-noise-scale", "pb=0.5"]
+    steps, *_ = _plan(argv, tmp_path)
     by = {s.name: s for s in steps}
     assert _flag(by["eval/dp/pb_base"], "policy.inference_noise_scale") is None
+    assert _flag(by["eval/pi05/pb_base"], "policy.inference_noise_scale") is None
     assert _flag(by["eval/ccvla/pb_base"], "policy.inference_noise_scale") == "0.5"
 
 
@@ -81,13 +87,13 @@ def test_methods_table_names_what_each_sees_and_how_it_runs():
     table = reproduce.methods_table()
     for m in reproduce.METHODS.values():
         assert m.label in table
-    assert table.count("position control") == 4 and table.count("VG-ACC (variable K") == 5
+    assert table.count("position control") == 5 and table.count("VG-ACC (variable K") == 6
 
 
 @pytest.mark.timeout(900)
 def test_quick_reproduction_runs_end_to_end_through_the_clis(tmp_path):
-    """A reduced ``--quick`` run: WB demonstrations, DP and two-stage CC-VLA through lerobot-train, every cell
-    through lerobot-eval, then results.json, results.md, Fig. 6 and Fig. 7; a second call skips everything."""
+    """A reduced ``--quick`` run: WB demonstrations, DP, π0.5 and two-stage CC-VLA through lerobot-train, each
+    cell through lerobot-eval, then results.json, results.md, Fig. 6 and Fig. 7; a second call skips all."""
     work = tmp_path / "rq"
     cmd = [
         sys.executable,
@@ -99,7 +105,7 @@ def test_quick_reproduction_runs_end_to_end_through_the_clis(tmp_path):
         "--families",
         "wb",
         "--methods",
-        "dp,ccvla",
+        "dp,pi05,ccvla",
         "--no-ablations",
         "--no-progress",
     ]
@@ -111,6 +117,8 @@ def test_quick_reproduction_runs_end_to_end_through_the_clis(tmp_path):
     assert cells == {
         ("dp", "wb_base"),
         ("dp", "wb_ood"),
+        ("pi05", "wb_base"),
+        ("pi05", "wb_ood"),
         ("ccvla", "wb_base"),
         ("ccvla", "wb_ood"),
         ("ccvla@position", "wb_base"),

@@ -8,5 +8,6 @@ teleoperator. It must never register anything itself: it lives under two module 
 """
 
 import lerobot_ccvla.policies.ccvla  # noqa: F401
+import lerobot_ccvla.policies.ccvla_pi05  # noqa: F401
 import lerobot_ccvla.robots.ur5e  # noqa: F401
 import lerobot_ccvla_sim  # noqa: F401

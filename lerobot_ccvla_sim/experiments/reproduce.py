@@ -54,18 +54,21 @@ from lerobot_ccvla_sim.experiments.pipeline import (
 
 @dataclass(frozen=True)
 class Training:
-    """One trained checkpoint per task family: a ccvla variant (two-stage or not) or lerobot's diffusion."""
+    """One trained checkpoint per task family: a ccvla variant (two-stage or not), lerobot's diffusion or the
+    sized π0.5."""
 
-    variant: str | None  # --policy.variant of a ccvla training; None = lerobot's diffusion policy (DP)
+    variant: str | None  # --policy.variant of a ccvla training; None: another policy type (``policy``)
     two_stage: bool = False  # stage I, then stage II initialised from it (the paper's schedule)
+    policy: str = "ccvla"  # --policy.type family: "ccvla", "diffusion" (DP) or "ccvla_pi05" (π0.5)
 
 
 TRAININGS: dict[str, Training] = {
     "ccvla": Training("ccvla", two_stage=True),
     "pi0": Training("pi0"),
+    "pi05": Training(None, policy="ccvla_pi05"),
     "pi0_force": Training("pi0_force_state"),
     "forcevla": Training("forcevla"),
-    "dp": Training(None),
+    "dp": Training(None, policy="diffusion"),
     "ccvla_single_stage": Training("ccvla_single_stage"),
     "ccvla_no_history": Training("ccvla_no_history", two_stage=True),
 }
@@ -93,6 +96,13 @@ METHODS: dict[str, Method] = {
     "pi0": Method(
         "π0", "pi0", "position", "2 cameras, task text, pose + gripper", "pose + gripper + wrench chunk"
     ),
+    "pi05": Method(
+        "π0.5",
+        "pi05",
+        "position",
+        "2 cameras, task text + pose + gripper as 256-bin tokens in the prompt (lerobot's pi05, sized)",
+        "pose + gripper + wrench chunk",
+    ),
     "pi0_force": Method(
         "π0 with force",
         "pi0_force",
@@ -116,6 +126,7 @@ METHODS: dict[str, Method] = {
     ),
     # the other reading of the baselines: the same checkpoints, chunks executed through VG-ACC
     "pi0+vgacc": Method("π0 + VG-ACC", "pi0", "variable", "as π0", "pose + gripper + wrench chunk"),
+    "pi05+vgacc": Method("π0.5 + VG-ACC", "pi05", "variable", "as π0.5", "pose + gripper + wrench chunk"),
     "pi0_force+vgacc": Method(
         "π0 with force + VG-ACC", "pi0_force", "variable", "as π0 with force", "pose + gripper + wrench chunk"
     ),
@@ -124,8 +135,8 @@ METHODS: dict[str, Method] = {
     ),
     "dp+vgacc": Method("DP + VG-ACC", "dp", "variable", "as DP", "pose + gripper + wrench chunk"),
 }
-FIG6_METHODS = ("dp", "pi0", "pi0_force", "forcevla", "ccvla")
-EXTRA_METHODS = ("pi0+vgacc", "pi0_force+vgacc", "forcevla+vgacc", "dp+vgacc")
+FIG6_METHODS = ("dp", "pi0", "pi05", "pi0_force", "forcevla", "ccvla")
+EXTRA_METHODS = ("pi0+vgacc", "pi05+vgacc", "pi0_force+vgacc", "forcevla+vgacc", "dp+vgacc")
 DEFAULT_METHODS = ("pi0", "pi0+vgacc", "ccvla")
 # the paper's ablations (training, evaluated conditions): multi-stage vs single-stage on PB-base and
 # PI-base, the history encoder on PI-pro
@@ -154,6 +165,23 @@ DP_ARGS = (
     "--policy.push_to_hub=false",
 )
 DP_S_PER_STEP = 1.2  # measured: 3000 steps in ≈ 60 min on two cores
+PI05_S_PER_STEP = 0.25  # tiny π0.5 (prompt of ≈ 130 ByT5 tokens), B = 8, two cores
+
+
+def pi05_args(steps: int, r: Recipe) -> list[str]:
+    """``--policy.*`` flags of the sized π0.5 under recipe ``r`` (the ccvla types' size, schedule, chunk)."""
+    return [
+        "--policy.type=ccvla_pi05",
+        f"--policy.model_size={r.model_size}",
+        "--policy.device=cpu",
+        f"--policy.optimizer_lr={r.lr}",
+        f"--policy.scheduler_warmup_steps={r.warmup_steps}",
+        f"--policy.scheduler_decay_steps={steps}",
+        f"--policy.scheduler_decay_lr={r.decay_lr}",
+        f"--policy.chunk_size={r.chunk_size}",
+        f"--policy.n_action_steps={r.n_action_steps}",
+        "--policy.push_to_hub=false",
+    ]
 
 
 def methods_table() -> str:
@@ -189,18 +217,11 @@ def _trainings(work: Path, fam_id: str, name: str, r: Recipe) -> tuple[list[Step
     t = TRAININGS[name]
     budget = r.stage1_steps + r.stage2_steps
     if t.variant is None:
-        step = train_step(
-            work,
-            fam_id,
-            name,
-            "",
-            1,
-            budget,
-            r,
-            None,
-            policy_args=list(DP_ARGS),
-            s_per_step=DP_S_PER_STEP,
-        )
+        if t.policy == "diffusion":
+            args, s_per_step = list(DP_ARGS), DP_S_PER_STEP
+        else:
+            args, s_per_step = pi05_args(budget, r), PI05_S_PER_STEP
+        step = train_step(work, fam_id, name, "", 1, budget, r, None, policy_args=args, s_per_step=s_per_step)
         return [step], pretrained(step)
     if t.two_stage:
         s1 = train_step(work, fam_id, f"{name}_stage1", t.variant, 1, r.stage1_steps, r, None)
@@ -232,7 +253,7 @@ def build_plan(work: Path, plan: Plan, r: Recipe) -> list[Step]:
             train_steps, policies[training] = _trainings(work, fam_id, training, r)
             steps += train_steps
         for label, training, controller, condition in cells:
-            ccvla_type = TRAININGS[training].variant is not None
+            ccvla_type = TRAININGS[training].policy == "ccvla"  # the sampling flags are ccvla's
             steps.append(
                 eval_step(
                     work,

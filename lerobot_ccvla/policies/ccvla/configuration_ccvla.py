@@ -22,7 +22,7 @@ from lerobot.policies.pi0.configuration_pi0 import PI0Config
 from lerobot.utils.constants import OBS_STATE
 
 from lerobot_ccvla import schema
-from lerobot_ccvla.policies.ccvla.presets import MODEL_SIZES, PRESETS
+from lerobot_ccvla.policies.ccvla.presets import resolve_preset_inputs
 
 # The (h, 6) wrench history written by the ccvla_split_state processor step, normalised.
 OBS_WRENCH_HISTORY = "observation.wrench_history"
@@ -165,14 +165,9 @@ class CCVLAConfig(PI0Config):
     )
 
     def __post_init__(self) -> None:
-        if self.model_size not in MODEL_SIZES:
-            raise ValueError(f"model_size must be one of {MODEL_SIZES}, got {self.model_size!r}")
-        preset = PRESETS[self.model_size]
-        if self.image_resolution is None:
-            self.image_resolution = (preset.default_image_size, preset.default_image_size)
-        self.image_resolution = tuple(int(v) for v in self.image_resolution)  # type: ignore[assignment]
-        if self.tokenizer_name is None:
-            self.tokenizer_name = preset.default_tokenizer
+        self.image_resolution, self.tokenizer_name = resolve_preset_inputs(
+            self.model_size, self.image_resolution, self.tokenizer_name
+        )
         if self.model_size == "small":  # pi0's variant fields are informative only: model_size decides
             self.paligemma_variant = "gemma_300m"
         super().__post_init__()
@@ -195,13 +190,6 @@ class CCVLAConfig(PI0Config):
         if self.moe_router_input not in ROUTER_INPUTS:
             raise ValueError(
                 f"moe_router_input must be one of {ROUTER_INPUTS}, got {self.moe_router_input!r}"
-            )
-        if len(self.image_resolution) != 2 or self.image_resolution[0] != self.image_resolution[1]:
-            raise ValueError(f"image_resolution must be square (H, W), got {self.image_resolution}")
-        if self.model_size in ("cpu", "tiny") and not str(self.tokenizer_name).startswith("builtin:"):
-            raise ValueError(
-                f"model_size={self.model_size!r} has a {PRESETS[self.model_size].vocab_size}-token "
-                f"vocabulary and needs tokenizer_name='builtin:byt5', got {self.tokenizer_name!r}"
             )
         if self.history_len < 1 or self.history_len % self.force_patch_len:
             raise ValueError(

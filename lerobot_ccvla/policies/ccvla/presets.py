@@ -121,6 +121,7 @@ class CCVLABackbone(PaliGemmaWithExpertModel):
         image_size: int = 224,
         freeze_vision_encoder: bool = False,
         train_expert_only: bool = False,
+        expert_adarms: bool = False,
     ) -> None:
         nn.Module.__init__(self)
         self.freeze_vision_encoder = freeze_vision_encoder
@@ -164,8 +165,8 @@ class CCVLABackbone(PaliGemmaWithExpertModel):
             vocab_size=spec.vocab_size,
             hidden_activation="gelu_pytorch_tanh",
             dtype="float32",
-            use_adarms=False,
-            adarms_cond_dim=None,
+            use_adarms=expert_adarms,  # π0.5: the flow-matching time conditions the expert's norms
+            adarms_cond_dim=spec.expert.width if expert_adarms else None,
         )
         self.paligemma = PaliGemmaForConditionalGenerationWithPiGemma(config=vlm_hf)
         self.gemma_expert = PiGemmaForCausalLM(config=expert_hf)
@@ -180,8 +181,10 @@ def build_backbone(
     image_size: int,
     freeze_vision_encoder: bool,
     train_expert_only: bool,
+    expert_adarms: bool = False,
 ) -> PaliGemmaWithExpertModel:
-    """The backbone for a size preset: lerobot's stock class for ``paper`` (pi0_base keys), else ours."""
+    """The backbone for a size preset: lerobot's stock class for ``paper`` (pi0_base keys), else ours.
+    ``expert_adarms``: the action expert's RMS norms are adaptive (π0.5's time conditioning; π0: plain)."""
     if model_size not in PRESETS:
         raise ValueError(f"model_size must be one of {MODEL_SIZES}, got {model_size!r}")
     spec = PRESETS[model_size]
@@ -189,7 +192,7 @@ def build_backbone(
         return PaliGemmaWithExpertModel(
             spec.vlm,
             spec.expert,
-            use_adarms=[False, False],
+            use_adarms=[False, expert_adarms],
             precision=precision,
             image_size=image_size,
             freeze_vision_encoder=freeze_vision_encoder,
@@ -201,7 +204,30 @@ def build_backbone(
         image_size=image_size,
         freeze_vision_encoder=freeze_vision_encoder,
         train_expert_only=train_expert_only,
+        expert_adarms=expert_adarms,
     )
+
+
+def resolve_preset_inputs(
+    model_size: str, image_resolution: tuple[int, int] | None, tokenizer_name: str | None
+) -> tuple[tuple[int, int], str]:
+    """``(image_resolution, tokenizer_name)`` of a config: ``None`` takes the size preset's default.
+    Raises ``ValueError`` for an unknown size, a non-square resolution or a Hub tokenizer on a ByT5 size."""
+    if model_size not in PRESETS:
+        raise ValueError(f"model_size must be one of {MODEL_SIZES}, got {model_size!r}")
+    preset = PRESETS[model_size]
+    if image_resolution is None:
+        image_resolution = (preset.default_image_size, preset.default_image_size)
+    resolution = tuple(int(v) for v in image_resolution)
+    if len(resolution) != 2 or resolution[0] != resolution[1]:
+        raise ValueError(f"image_resolution must be square (H, W), got {image_resolution}")
+    tokenizer = preset.default_tokenizer if tokenizer_name is None else tokenizer_name
+    if preset.vocab_size == BYT5_VOCAB and not str(tokenizer).startswith("builtin:"):
+        raise ValueError(
+            f"model_size={model_size!r} has a {preset.vocab_size}-token vocabulary and needs "
+            f"tokenizer_name='builtin:byt5', got {tokenizer!r}"
+        )
+    return resolution, str(tokenizer)  # type: ignore[return-value]
 
 
 def count_parameters(module: nn.Module) -> int:
@@ -224,4 +250,5 @@ __all__ = [
     "VisionSpec",
     "build_backbone",
     "count_parameters",
+    "resolve_preset_inputs",
 ]
