@@ -152,6 +152,8 @@ class CCVLAConfig(PI0Config):
     inference_noise_scale: float = 1.0
     # Inference: window (actions, odd) of a local-line Savitzky-Golay smoothing of each chunk; 0 = off.
     chunk_smoothing: int = 0
+    # Inference: chunks sampled per replan; > 1 runs the one most coherent with the previous chunk (1 = off).
+    coherent_samples: int = 1
     # Never push to the Hub unless asked.
     push_to_hub: bool = False  # type: ignore[assignment]
 
@@ -231,6 +233,11 @@ class CCVLAConfig(PI0Config):
             raise ValueError(
                 f"chunk_smoothing={self.chunk_smoothing} must be 0 (off) or an odd window in [3, chunk_size="
                 f"{self.chunk_size}]"
+            )
+        if self.coherent_samples < 1 or (self.coherent_samples > 1 and self.inference_noise_scale == 0.0):
+            raise ValueError(
+                f"coherent_samples={self.coherent_samples} must be >= 1, and > 1 needs sampling noise "
+                f"(inference_noise_scale={self.inference_noise_scale}: every sample would be the same chunk)"
             )
         if not (isinstance(self.wrench_label_lead, int) and 0 <= self.wrench_label_lead <= self.chunk_size):
             raise ValueError(

@@ -62,6 +62,7 @@ from torch import Tensor, nn
 
 from lerobot_ccvla import schema
 from lerobot_ccvla.policies.ccvla.checkpoint_report import LoadReport, quiet_root_records_from
+from lerobot_ccvla.policies.ccvla.chunk_coherence import CoherentChunkSelector, repeat_batch
 from lerobot_ccvla.policies.ccvla.chunk_smoothing import ChunkSmoother
 from lerobot_ccvla.policies.ccvla.configuration_ccvla import OBS_WRENCH_HISTORY, CCVLAConfig
 from lerobot_ccvla.policies.ccvla.force_encoder import ForceHistoryEncoder, RealTimeForceMapper
@@ -515,6 +516,22 @@ class CCVLAPolicy(PI0Policy):
         }
 
     # ---- inference ------------------------------------------------------------------------------
+    def reset(self) -> None:
+        super().reset()
+        self._coherence = CoherentChunkSelector()
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor]) -> Tensor:
+        """pi0's queue of ``n_action_steps`` actions; with ``coherent_samples`` K > 1 each refill samples K
+        chunks and queues the one most coherent with the previous chunk (:mod:`.chunk_coherence`)."""
+        k = self.config.coherent_samples
+        if k <= 1 or len(self._action_queue) > 0:
+            return super().select_action(batch)
+        chunks = self.predict_action_chunk(repeat_batch(batch, k))
+        chunk = self._coherence.select(chunks.view(-1, k, *chunks.shape[1:]), self.config.n_action_steps)
+        self._action_queue.extend(chunk[:, : self.config.n_action_steps].transpose(0, 1))
+        return self._action_queue.popleft()
+
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
         """Full chunk ``(B, chunk_size, 13)``: pose, gripper, feed-forward wrench (normalised).
