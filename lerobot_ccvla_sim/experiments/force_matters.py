@@ -78,6 +78,7 @@ class Recipe:
     history_len: int = 10  # wrench-history entries (dataset, policy, env)
     history_period_s: float = 0.1  # one history block mean (s): 10 × 0.1 s = the last second
     wrench_label_lead: int = 0  # frames the wrench targets lead the pose targets (--policy.wrench_label_lead)
+    relative_wrench: bool = False  # --policy.relative_wrench for the variants that see the wrench (not π0)
 
 
 def demo_step(work: Path, fam_id: str, fam: Family, r: Recipe) -> Step:
@@ -118,6 +119,7 @@ def ccvla_policy_args(variant: str, stage: int, steps: int, r: Recipe) -> list[s
         f"--policy.n_action_steps={r.n_action_steps}",
         f"--policy.history_len={r.history_len}",
         f"--policy.wrench_label_lead={r.wrench_label_lead}",
+        f"--policy.relative_wrench={str(r.relative_wrench and variant != 'pi0').lower()}",
     ]
 
 
@@ -358,6 +360,11 @@ def main(argv: list[str] | None = None) -> int:
         help="frames the wrench targets lead the pose targets in training (--policy.wrench_label_lead)",
     )
     ap.add_argument(
+        "--relative-wrench",
+        action="store_true",
+        help="--policy.relative_wrench for every variant that sees the wrench (π0 keeps absolute labels)",
+    )
+    ap.add_argument(
         "--eval-noise-scale",
         type=parse_noise_scales,
         default=None,
@@ -387,6 +394,7 @@ def main(argv: list[str] | None = None) -> int:
         history_len=args.history_len,
         history_period_s=args.history_period_s,
         wrench_label_lead=args.wrench_label_lead,
+        relative_wrench=args.relative_wrench,
     )
     work = args.work_dir.resolve()
     steps = build_plan(

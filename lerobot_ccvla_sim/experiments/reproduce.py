@@ -325,7 +325,7 @@ def resolve(args: argparse.Namespace) -> tuple[Plan, Recipe]:
     full, quick = args.full, args.quick
     families = args.families or (list(FAMILIES) if full or quick else ["pb"])
     methods = args.methods or (
-        list(METHODS) if full else [*FIG6_METHODS, "pi0+vgacc"] if quick else list(DEFAULT_METHODS)
+        list(METHODS) if full else list(FIG6_METHODS) if quick else list(DEFAULT_METHODS)
     )
     on = full or quick
     s1, s2 = QUICK["steps"] if quick else (Recipe.stage1_steps, Recipe.stage2_steps)

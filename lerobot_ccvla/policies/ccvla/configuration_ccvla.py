@@ -26,6 +26,8 @@ from lerobot_ccvla.policies.ccvla.presets import resolve_preset_inputs
 
 # The (h, 6) wrench history written by the ccvla_split_state processor step, normalised.
 OBS_WRENCH_HISTORY = "observation.wrench_history"
+# (B, 6) current wrench / action wrench std, written by ccvla_wrench_reference (--policy.relative_wrench).
+OBS_WRENCH_REFERENCE = "observation.wrench_reference"
 
 # variant -> (uses force modules, uses the history encoder, two-stage, current wrench in the state)
 VARIANTS: dict[str, tuple[bool, bool, bool, bool]] = {
@@ -123,6 +125,8 @@ class CCVLAConfig(PI0Config):
     wrench_loss_weight: float = 1.0
     # Training: the chunk's wrench targets are the recorded wrench this many frames later (0 = aligned).
     wrench_label_lead: int = 0
+    # The chunk's wrench as offsets from the wrench measured at the chunk's start (wrench-seeing variants).
+    relative_wrench: bool = False
 
     # Normalisation-scale floor of force channels (N), for the state's wrench and the history.
     force_scale_floor: float = 2.0
@@ -233,6 +237,11 @@ class CCVLAConfig(PI0Config):
             raise ValueError(
                 f"chunk_smoothing={self.chunk_smoothing} must be 0 (off) or an odd window in [3, chunk_size="
                 f"{self.chunk_size}]"
+            )
+        if self.relative_wrench and not (self.state_includes_wrench or self.uses_fvlmoe):
+            raise ValueError(
+                f"relative_wrench needs a variant that sees the current wrench; {self.variant!r} does not "
+                "(its executed F_d would feed the measured force back around a force-blind policy)"
             )
         if self.coherent_samples < 1 or (self.coherent_samples > 1 and self.inference_noise_scale == 0.0):
             raise ValueError(

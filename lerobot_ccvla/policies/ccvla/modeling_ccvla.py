@@ -70,6 +70,7 @@ from lerobot_ccvla.policies.ccvla.forcevla_fusion import FVLMoEBlock, GuidedActi
 from lerobot_ccvla.policies.ccvla.label_lead import lead_wrench_targets
 from lerobot_ccvla.policies.ccvla.moe import FusionMoEResidualLinear, MoEResidualLinear, SparseMoE
 from lerobot_ccvla.policies.ccvla.presets import PRESETS, build_backbone
+from lerobot_ccvla.policies.ccvla.relative_wrench import wrench_chunk_absolute, wrench_targets_relative
 
 logger = logging.getLogger(__name__)
 
@@ -548,6 +549,8 @@ class CCVLAPolicy(PI0Policy):
             kwargs["noise"] = scale * self.model.sample_noise(shape, state.device)
         with self.model.force_context(*self._force_inputs(batch)):
             chunk = super().predict_action_chunk(batch, **kwargs)
+        if self.config.relative_wrench:
+            chunk = wrench_chunk_absolute(chunk, batch)
         return self._smooth(chunk) if self.config.chunk_smoothing else chunk
 
     def _smooth(self, chunk: Tensor) -> Tensor:
@@ -568,6 +571,8 @@ class CCVLAPolicy(PI0Policy):
         if c.wrench_label_lead:
             wrench = self._action_parts(c.output_features[ACTION].shape[0])["wrench"]
             batch = lead_wrench_targets(batch, wrench, c.chunk_size, c.wrench_label_lead)
+        if c.relative_wrench:
+            batch = wrench_targets_relative(batch, ACTION)
         images, img_masks = self._preprocess_images(batch)
         lang_tokens, lang_masks = batch[OBS_LANGUAGE_TOKENS], batch[OBS_LANGUAGE_ATTENTION_MASK]
         state = self.prepare_state(batch)

@@ -3,7 +3,8 @@
 Pre-processor (order is part of the saved JSON contract)::
 
     rename_observations -> add_batch_dim -> pi0_new_line -> ccvla_tokenizer -> device
-        -> ccvla_split_state -> normalizer (actions; images identity) ...
+        -> ccvla_wrench_reference (no-op unless --policy.relative_wrench) -> ccvla_split_state
+        -> normalizer (actions; images identity) ...
     ... unnormalizer (actions) -> device(cpu)
 
 lerobot's default steps keep their registry names, so lerobot-eval's overrides of
@@ -38,11 +39,15 @@ from lerobot.processor import (
     make_default_policy_processor_steps,
     make_policy_processor_pipelines,
 )
-from lerobot.utils.constants import OBS_STATE
+from lerobot.utils.constants import ACTION, OBS_STATE
 from transformers import ByT5Tokenizer
 
 from lerobot_ccvla import schema
-from lerobot_ccvla.policies.ccvla.configuration_ccvla import OBS_WRENCH_HISTORY, CCVLAConfig
+from lerobot_ccvla.policies.ccvla.configuration_ccvla import (
+    OBS_WRENCH_HISTORY,
+    OBS_WRENCH_REFERENCE,
+    CCVLAConfig,
+)
 
 BUILTIN_TOKENIZERS = ("builtin:byt5",)
 
@@ -225,6 +230,71 @@ class CCVLASplitStateProcessorStep(ObservationProcessorStep):
         return features
 
 
+@ProcessorStepRegistry.register(name="ccvla_wrench_reference")
+@dataclass
+class CCVLAWrenchReferenceProcessorStep(ObservationProcessorStep):
+    """``--policy.relative_wrench``: the current measured wrench in the units of the normalised action.
+
+    Writes ``observation.wrench_reference`` ``(B, 6)`` = raw current wrench / (action wrench std + eps), eps
+    being lerobot's normaliser's, so that ``normalised(a) − reference = normalised(a − F_now)`` exactly: the
+    policy trains on, and predicts, the wrench relative to the wrench measured when the chunk starts, and adds
+    the reference back before it queues the chunk (the same at evaluation and in deployment). Runs before
+    ``ccvla_split_state`` (it reads the raw state); off (a no-op) unless ``enabled``.
+    """
+
+    enabled: bool = False
+    state_names: list[str] | None = None
+    eps: float = 1e-8
+    stats: dict[str, dict[str, Any]] | None = field(default=None, repr=False)
+    _denom: torch.Tensor | None = field(default=None, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if not self.enabled:
+            return
+        names = [str(n) for n in (self.state_names or [])]
+        missing = [n for n in schema.WRENCH_NAMES if n not in names]
+        if missing:
+            raise ValueError(f"ccvla_wrench_reference: observation.state names lack {missing}")
+        self._idx = torch.as_tensor([names.index(n) for n in schema.WRENCH_NAMES])
+        std = ((self.stats or {}).get(ACTION) or {}).get("std")
+        if std is not None:
+            self._denom = (
+                torch.as_tensor(std, dtype=torch.float32).reshape(-1)[schema.WRENCH_SLICE] + self.eps
+            )
+
+    def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
+        if not self.enabled:
+            return observation
+        if self._denom is None:
+            raise ValueError(
+                "ccvla_wrench_reference has no action statistics: build the processors with dataset_stats "
+                "(lerobot-train does) or load them from a checkpoint"
+            )
+        state = torch.as_tensor(observation[OBS_STATE])
+        wrench = state.index_select(-1, self._idx.to(state.device)).float()
+        observation = dict(observation)
+        observation[OBS_WRENCH_REFERENCE] = wrench / self._denom.to(wrench.device)
+        return observation
+
+    def get_config(self) -> dict[str, Any]:
+        return {"enabled": self.enabled, "state_names": list(self.state_names or []), "eps": self.eps}
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        return {} if self._denom is None else {"denom": self._denom.clone()}
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        if "denom" in state:
+            self._denom = torch.as_tensor(state["denom"], dtype=torch.float32).cpu()
+
+    def transform_features(
+        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
+    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
+        obs = features.get(PipelineFeatureType.OBSERVATION)
+        if self.enabled and obs is not None:
+            obs[OBS_WRENCH_REFERENCE] = PolicyFeature(type=FeatureType.STATE, shape=(6,))
+        return features
+
+
 def make_ccvla_pre_post_processors(
     config: CCVLAConfig,
     dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None,
@@ -245,6 +315,9 @@ def make_ccvla_pre_post_processors(
             padding="max_length",
         ),
         steps.to_device,
+        CCVLAWrenchReferenceProcessorStep(
+            enabled=config.relative_wrench, state_names=config.state_feature_names, stats=dataset_stats
+        ),
         CCVLASplitStateProcessorStep(
             state_names=config.state_feature_names,
             history_len=config.history_len,
