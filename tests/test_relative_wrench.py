@@ -54,3 +54,14 @@ def test_relative_wrench_needs_a_variant_that_sees_the_wrench():
     with pytest.raises(ValueError, match="relative_wrench needs a variant that sees the current wrench"):
         CCVLAConfig(model_size="tiny", variant="pi0", relative_wrench=True)
     assert CCVLAConfig(model_size="tiny", variant="forcevla", relative_wrench=True).relative_wrench
+
+
+def test_reference_step_survives_save_and_load(tmp_path):
+    from lerobot.processor import PolicyProcessorPipeline
+
+    _, pre, _, raw = _setup()
+    pre.save_pretrained(tmp_path)
+    pre2 = PolicyProcessorPipeline.from_pretrained(tmp_path, config_filename="policy_preprocessor.json")
+    obs = {k: v for k, v in raw.items() if k != schema.ACTION_KEY}
+    a, b = pre(dict(obs)), pre2(dict(obs))
+    torch.testing.assert_close(a[OBS_WRENCH_REFERENCE], b[OBS_WRENCH_REFERENCE], rtol=0, atol=0)
