@@ -103,13 +103,10 @@ def demo_step(work: Path, fam_id: str, fam: Family, r: Recipe) -> Step:
     )
 
 
-def ccvla_policy_args(variant: str, stage: int, steps: int, r: Recipe) -> list[str]:
-    """``--policy.*`` flags of a ``ccvla``-type training (any variant) under recipe ``r``."""
+def schedule_args(steps: int, r: Recipe) -> list[str]:
+    """The ``--policy.*`` flags every π0-family training shares: size, device, schedule over ``steps``."""
     return [
-        "--policy.type=ccvla",
         f"--policy.model_size={r.model_size}",
-        f"--policy.variant={variant}",
-        f"--policy.stage={stage}",
         "--policy.device=cpu",
         f"--policy.optimizer_lr={r.lr}",
         f"--policy.scheduler_warmup_steps={r.warmup_steps}",
@@ -117,6 +114,16 @@ def ccvla_policy_args(variant: str, stage: int, steps: int, r: Recipe) -> list[s
         f"--policy.scheduler_decay_lr={r.decay_lr}",
         f"--policy.chunk_size={r.chunk_size}",
         f"--policy.n_action_steps={r.n_action_steps}",
+    ]
+
+
+def ccvla_policy_args(variant: str, stage: int, steps: int, r: Recipe) -> list[str]:
+    """``--policy.*`` flags of a ``ccvla``-type training (any variant) under recipe ``r``."""
+    return [
+        "--policy.type=ccvla",
+        f"--policy.variant={variant}",
+        f"--policy.stage={stage}",
+        *schedule_args(steps, r),
         f"--policy.history_len={r.history_len}",
         f"--policy.wrench_label_lead={r.wrench_label_lead}",
         f"--policy.relative_wrench={str(r.relative_wrench and variant != 'pi0').lower()}",

@@ -39,6 +39,7 @@ from lerobot_ccvla_sim.experiments.force_matters import (
     parse_noise_scales,
     parse_smoothing,
     pretrained,
+    schedule_args,
     train_step,
 )
 from lerobot_ccvla_sim.experiments.pipeline import (
@@ -165,23 +166,12 @@ DP_ARGS = (
     "--policy.push_to_hub=false",
 )
 DP_S_PER_STEP = 1.2  # measured: 3000 steps in ≈ 60 min on two cores
-PI05_S_PER_STEP = 0.25  # tiny π0.5 (prompt of ≈ 130 ByT5 tokens), B = 8, two cores
+PI05_S_PER_STEP = 0.37  # measured: tiny π0.5 (a prompt of ≈ 130 ByT5 tokens), B = 8, two cores
 
 
 def pi05_args(steps: int, r: Recipe) -> list[str]:
     """``--policy.*`` flags of the sized π0.5 under recipe ``r`` (the ccvla types' size, schedule, chunk)."""
-    return [
-        "--policy.type=ccvla_pi05",
-        f"--policy.model_size={r.model_size}",
-        "--policy.device=cpu",
-        f"--policy.optimizer_lr={r.lr}",
-        f"--policy.scheduler_warmup_steps={r.warmup_steps}",
-        f"--policy.scheduler_decay_steps={steps}",
-        f"--policy.scheduler_decay_lr={r.decay_lr}",
-        f"--policy.chunk_size={r.chunk_size}",
-        f"--policy.n_action_steps={r.n_action_steps}",
-        "--policy.push_to_hub=false",
-    ]
+    return ["--policy.type=ccvla_pi05", *schedule_args(steps, r), "--policy.push_to_hub=false"]
 
 
 def methods_table() -> str:
