@@ -191,3 +191,18 @@ def test_lerobot_eval_in_position_control(trained, tmp_path):
     assert proc.returncode == 0, (proc.stdout + proc.stderr)[-4000:]
     row = json.loads(metrics.read_text().splitlines()[0])
     assert row["task"] == "pb_base" and row["episode_steps"] == 6.0
+
+
+def test_sampling_flags_match_the_ccvla_types():
+    with pytest.raises(ValueError, match="chunk_smoothing=4 must be 0"):
+        CCVLAPi05Config(chunk_smoothing=4)
+    policy, pre, _ = _tiny()
+    obs = {f"{schema.IMAGE_KEY_PREFIX}{c}": torch.rand(3, 32, 32) for c in schema.CAMERA_NAMES}
+    batch = pre({**obs, schema.STATE_KEY: torch.zeros(len(schema.state_names(10))), "task": "wipe the board"})
+    policy.config.inference_noise_scale = 0.0  # one deterministic chunk per observation
+    a, b = policy.predict_action_chunk(batch), policy.predict_action_chunk(batch)
+    torch.testing.assert_close(a, b)
+    policy.config.chunk_smoothing = 7
+    smooth = policy.predict_action_chunk(batch)
+    rough = (a[:, 2:] - 2 * a[:, 1:-1] + a[:, :-2]).abs().mean()
+    assert (smooth[:, 2:] - 2 * smooth[:, 1:-1] + smooth[:, :-2]).abs().mean() < rough

@@ -67,12 +67,12 @@ def test_full_plan_defines_baselines_as_the_paper_and_matches_budgets(tmp_path):
         for n, s in by.items()
         if n.startswith("eval/")
     )
-    # DP and π0.5 get no ccvla sampling flags
+    # DP gets no ccvla sampling flags; π0.5 shares them
     argv = ["--families", "pb", "--methods", "dp,pi05,ccvla", "--eval-noise-scale", "pb=0.5"]
     steps, *_ = _plan(argv, tmp_path)
     by = {s.name: s for s in steps}
     assert _flag(by["eval/dp/pb_base"], "policy.inference_noise_scale") is None
-    assert _flag(by["eval/pi05/pb_base"], "policy.inference_noise_scale") is None
+    assert _flag(by["eval/pi05/pb_base"], "policy.inference_noise_scale") == "0.5"
     assert _flag(by["eval/ccvla/pb_base"], "policy.inference_noise_scale") == "0.5"
 
 

@@ -199,8 +199,8 @@ class Plan:
     seed: int
     demos: dict[str, int]  # family → demonstrations
     episode_length: int | None = None  # --env.episode_length (None: the task's)
-    noise_scales: dict[str, float] | None = None  # family → --policy.inference_noise_scale of ccvla types
-    smoothing: dict[str, int] | None = None  # family → --policy.chunk_smoothing of ccvla types
+    noise_scales: dict[str, float] | None = None  # family → --policy.inference_noise_scale (π0 family)
+    smoothing: dict[str, int] | None = None  # family → --policy.chunk_smoothing (π0 family)
 
 
 def _trainings(work: Path, fam_id: str, name: str, r: Recipe) -> tuple[list[Step], Path]:
@@ -243,7 +243,8 @@ def build_plan(work: Path, plan: Plan, r: Recipe) -> list[Step]:
             train_steps, policies[training] = _trainings(work, fam_id, training, r)
             steps += train_steps
         for label, training, controller, condition in cells:
-            ccvla_type = TRAININGS[training].policy == "ccvla"  # the sampling flags are ccvla's
+            # the π0 family (ccvla types, π0.5) shares the sampling flags; DP samples its own way
+            ccvla_type = TRAININGS[training].policy in ("ccvla", "ccvla_pi05")
             steps.append(
                 eval_step(
                     work,

@@ -17,9 +17,14 @@ actions; it commutes with lerobot's per-channel affine unnormalisation.
 
 from __future__ import annotations
 
+import functools
+import math
+
 import numpy as np
 import torch
 from torch import Tensor
+
+from lerobot_ccvla import schema
 
 
 def savgol_matrix(length: int, window: int, order: int = 1) -> np.ndarray:
@@ -59,3 +64,25 @@ class ChunkSmoother:
         m = self.matrix.to(device=chunk.device, dtype=chunk.dtype)
         out[..., self.channels] = torch.einsum("ts,bsd->btd", m, chunk[..., self.channels])
         return out
+
+
+def check_sampling_flags(noise_scale: float, smoothing: int, chunk_size: int) -> None:
+    """Raise ``ValueError`` unless ``--policy.inference_noise_scale`` is finite and >= 0 and
+    ``--policy.chunk_smoothing`` is 0 (off) or an odd window in [3, chunk_size]."""
+    if not (noise_scale >= 0.0 and math.isfinite(noise_scale)):
+        raise ValueError(f"inference_noise_scale={noise_scale} must be finite and >= 0")
+    if smoothing and not (smoothing % 2 == 1 and 3 <= smoothing <= chunk_size):
+        raise ValueError(
+            f"chunk_smoothing={smoothing} must be 0 (off) or an odd window in [3, chunk_size={chunk_size}]"
+        )
+
+
+@functools.lru_cache(maxsize=8)
+def _smoother(length: int, window: int, dim: int) -> ChunkSmoother:
+    return ChunkSmoother(length, window, [i for i in range(dim) if i != schema.GRIPPER_INDEX])
+
+
+def smooth_chunk(chunk: Tensor, window: int) -> Tensor:
+    """``--policy.chunk_smoothing``: Savitzky–Golay along the chunk ``(B, T, D)`` on every channel but the
+    gripper's (a gripper command is a step, not a path)."""
+    return _smoother(chunk.shape[1], window, chunk.shape[-1])(chunk)

@@ -13,7 +13,6 @@ Baselines and ablations of the paper run through the same code path via ``--poli
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -22,6 +21,7 @@ from lerobot.policies.pi0.configuration_pi0 import PI0Config
 from lerobot.utils.constants import OBS_STATE
 
 from lerobot_ccvla import schema
+from lerobot_ccvla.policies.ccvla.chunk_smoothing import check_sampling_flags
 from lerobot_ccvla.policies.ccvla.presets import resolve_preset_inputs
 
 # The (h, 6) wrench history written by the ccvla_split_state processor step, normalised.
@@ -230,14 +230,7 @@ class CCVLAConfig(PI0Config):
             )
         if self.chunk_size < 1:
             raise ValueError(f"chunk_size must be >= 1, got {self.chunk_size}")
-        if not (self.inference_noise_scale >= 0.0 and math.isfinite(self.inference_noise_scale)):
-            raise ValueError(f"inference_noise_scale={self.inference_noise_scale} must be finite and >= 0")
-        w = self.chunk_smoothing
-        if w and not (w % 2 == 1 and 3 <= w <= self.chunk_size):
-            raise ValueError(
-                f"chunk_smoothing={self.chunk_smoothing} must be 0 (off) or an odd window in [3, chunk_size="
-                f"{self.chunk_size}]"
-            )
+        check_sampling_flags(self.inference_noise_scale, self.chunk_smoothing, self.chunk_size)
         if self.relative_wrench and not (self.state_includes_wrench or self.uses_fvlmoe):
             raise ValueError(
                 f"relative_wrench needs a variant that sees the current wrench; {self.variant!r} does not "

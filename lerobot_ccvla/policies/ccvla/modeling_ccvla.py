@@ -63,7 +63,7 @@ from torch import Tensor, nn
 from lerobot_ccvla import schema
 from lerobot_ccvla.policies.ccvla.checkpoint_report import LoadReport, quiet_root_records_from
 from lerobot_ccvla.policies.ccvla.chunk_coherence import CoherentChunkSelector, repeat_batch
-from lerobot_ccvla.policies.ccvla.chunk_smoothing import ChunkSmoother
+from lerobot_ccvla.policies.ccvla.chunk_smoothing import smooth_chunk
 from lerobot_ccvla.policies.ccvla.configuration_ccvla import OBS_WRENCH_HISTORY, CCVLAConfig
 from lerobot_ccvla.policies.ccvla.force_encoder import ForceHistoryEncoder, RealTimeForceMapper
 from lerobot_ccvla.policies.ccvla.forcevla_fusion import FVLMoEBlock, GuidedActionOutProj
@@ -551,15 +551,7 @@ class CCVLAPolicy(PI0Policy):
             chunk = super().predict_action_chunk(batch, **kwargs)
         if self.config.relative_wrench:
             chunk = wrench_chunk_absolute(chunk, batch)
-        return self._smooth(chunk) if self.config.chunk_smoothing else chunk
-
-    def _smooth(self, chunk: Tensor) -> Tensor:
-        """``--policy.chunk_smoothing``: Savitzky–Golay along the chunk on every channel but the gripper's."""
-        key = (chunk.shape[1], self.config.chunk_smoothing)  # rebuilt if the flag changes after loading
-        if getattr(self, "_smoother_key", None) != key:
-            keep = [i for i in range(chunk.shape[-1]) if i != schema.GRIPPER_INDEX]
-            self._smoother, self._smoother_key = ChunkSmoother(*key, keep), key
-        return self._smoother(chunk)
+        return smooth_chunk(chunk, self.config.chunk_smoothing) if self.config.chunk_smoothing else chunk
 
     # ---- training -------------------------------------------------------------------------------
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:

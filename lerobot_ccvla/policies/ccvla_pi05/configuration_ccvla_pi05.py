@@ -20,6 +20,7 @@ from lerobot.policies.pi05.configuration_pi05 import PI05Config
 from lerobot.utils.constants import OBS_STATE
 
 from lerobot_ccvla import schema
+from lerobot_ccvla.policies.ccvla.chunk_smoothing import check_sampling_flags
 from lerobot_ccvla.policies.ccvla.presets import resolve_preset_inputs
 
 
@@ -42,6 +43,10 @@ class CCVLAPi05Config(PI05Config):
     chunk_size: int = 20
     # Actions executed per inference.
     n_action_steps: int = 5
+    # Inference: std of the flow-matching start noise (1 = π0.5's sampling; 0 = one deterministic chunk).
+    inference_noise_scale: float = 1.0
+    # Inference: window (actions, odd) of the local-line Savitzky-Golay smoothing of each chunk; 0 = off.
+    chunk_smoothing: int = 0
     # Prompt length in tokens (ByT5 is one token per byte: the task string + the discretised state fit).
     tokenizer_max_length: int = 200
     # Never push to the Hub unless asked.
@@ -52,6 +57,7 @@ class CCVLAPi05Config(PI05Config):
             self.model_size, self.image_resolution, self.tokenizer_name
         )
         super().__post_init__()
+        check_sampling_flags(self.inference_noise_scale, self.chunk_smoothing, self.chunk_size)
         if not self.prompt_state_names:
             raise ValueError("prompt_state_names is empty: name the observation.state entries of the prompt")
         if len(set(self.prompt_state_names)) != len(self.prompt_state_names):

@@ -17,8 +17,10 @@ import torch
 from lerobot.policies.pi05.modeling_pi05 import PI05Policy, PI05Pytorch
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.policies.rtc.modeling_rtc import RTCProcessor
-from torch import nn
+from lerobot.utils.constants import OBS_LANGUAGE_TOKENS
+from torch import Tensor, nn
 
+from lerobot_ccvla.policies.ccvla.chunk_smoothing import smooth_chunk
 from lerobot_ccvla.policies.ccvla.presets import PRESETS, build_backbone
 from lerobot_ccvla.policies.ccvla_pi05.configuration_ccvla_pi05 import CCVLAPi05Config
 
@@ -72,6 +74,18 @@ class CCVLAPi05Policy(PI05Policy):
             self.model.gradient_checkpointing_enable()
         self.model.to(config.device)
         self.reset()
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
+        """π0.5's normalised chunk ``(B, chunk_size, D)`` with the ccvla types' evaluation sampling flags:
+        start noise × ``inference_noise_scale`` and ``chunk_smoothing``."""
+        scale = self.config.inference_noise_scale
+        if scale != 1.0 and kwargs.get("noise") is None:
+            tokens = batch[OBS_LANGUAGE_TOKENS]
+            shape = (tokens.shape[0], self.config.chunk_size, self.config.max_action_dim)
+            kwargs["noise"] = scale * self.model.sample_noise(shape, tokens.device)
+        chunk = super().predict_action_chunk(batch, **kwargs)
+        return smooth_chunk(chunk, self.config.chunk_smoothing) if self.config.chunk_smoothing else chunk
 
     @classmethod
     def from_pretrained(
