@@ -40,6 +40,9 @@ class EpisodeResult:
     operator_done: bool
     success: bool
     protective_stop: bool
+    takeover_tick: int | None = None  # ticks a takeover policy drove before the recording (None: no policy)
+    takeover_reason: str = ""  # why the operator took over: "time", "force" or "stopped" (see takeover.py)
+    takeover_entry: str = ""  # the expert's first phase after the takeover (e.g. "press", "release")
 
 
 def task_description(task: str) -> str:
@@ -102,6 +105,11 @@ class EpisodeRecorder:
         )
         self.hold_ticks = round(cfg.hold_s * cfg.fps)
         self.max_ticks = max(1, round(cfg.max_episode_s * cfg.fps))
+        self.driver = None
+        if cfg.takeover is not None:  # a trained policy drives each episode until the operator takes over
+            from lerobot_ccvla_sim.takeover import PolicyDriver
+
+            self.driver = PolicyDriver(cfg.takeover)
         self.teleop.connect()  # lerobot-record's order: teleop, then robot
         self.robot.connect()
 
@@ -142,6 +150,7 @@ class EpisodeRecorder:
         if robot.scene_index != index:  # the scene of connect() is scene config.episode_index = 0
             robot.reset_scene(index)
         robot._start_episode(index)  # the teleop restarts its scripted operator on the new episode serial
+        takeover = self._drive_until_takeover(dataset, index) if self.driver is not None else None
         done_tick: int | None = None
         ticks = 0
         for tick in range(self.max_ticks):
@@ -170,4 +179,32 @@ class EpisodeRecorder:
             operator_done=bool(teleop.operator_done),
             success=session.succeeded,
             protective_stop=bool(session.protective_stop),
+            takeover_tick=None if takeover is None else takeover[0],
+            takeover_reason="" if takeover is None else takeover[1],
+            takeover_entry=str(getattr(getattr(teleop.backend, "expert", None), "entry", "")),
         )
+
+    def _drive_until_takeover(self, dataset: LeRobotDataset, index: int) -> tuple[int, str]:
+        """Let the takeover policy drive scene ``index`` (unrecorded) until the operator takes over; a scene
+        the policy stops is rolled again with an earlier takeover (see :mod:`lerobot_ccvla_sim.takeover`)."""
+        from lerobot_ccvla_sim.takeover import RETRY_BEFORE_STOP_S, takeover_tick
+
+        cfg = self.cfg
+        until = takeover_tick(cfg.seed, index, cfg.takeover.window_s, cfg.fps)
+        for attempt in range(3):
+            if attempt:
+                self.robot.reset_scene(index)
+                self.robot._start_episode(index)
+            tick, reason = self.driver.run(
+                self.robot,
+                dataset.features,
+                self.task,
+                until,
+                self._robot_observation_processor,
+                seed=(cfg.seed, index, attempt),
+            )
+            if reason != "stopped":
+                return tick, reason if attempt == 0 else f"{reason} (rolled again after a stop)"
+            # roll again, handing over before the stop; the third roll hands over at once: a plain demo
+            until = max(0, tick - round(RETRY_BEFORE_STOP_S * cfg.fps)) if attempt == 0 else 0
+        raise AssertionError("unreachable: a roll with until=0 never stops")

@@ -88,6 +88,8 @@ if TYPE_CHECKING:
     import multiprocessing.context
     import multiprocessing.queues
 
+    from lerobot_ccvla_sim.takeover import TakeoverConfig
+
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -141,6 +143,9 @@ class GenerateConfig:
     start_method: str | None = None
     progress: bool = True  # tqdm progress bar over episodes
     extra: dict[str, Any] = field(default_factory=dict)  # extra CCVLAUR5eSimConfig fields (e.g. history_len)
+    # a trained policy drives each episode until the scripted operator takes over (--takeover-policy ...;
+    # :mod:`lerobot_ccvla_sim.takeover`); None: the operator records whole episodes
+    takeover: TakeoverConfig | None = None
 
 
 @dataclass
@@ -207,6 +212,13 @@ def validate(cfg: GenerateConfig) -> GenerateConfig:
         or round(cfg.max_episode_s * cfg.fps) < 1
     ):
         bad.append(f"--max-episode-s {cfg.max_episode_s!r} must be > 0 and last at least one frame at --fps")
+    if cfg.takeover is not None:
+        from lerobot_ccvla_sim.takeover import check_takeover_task
+
+        bad += cfg.takeover.problems()
+        reason = check_takeover_task(cfg.task)
+        if reason:
+            bad.append(reason)
     if cfg.resume and cfg.overwrite:
         bad.append("--resume and --overwrite exclude each other: append to the dataset or replace it")
     if not cfg.repo_id or cfg.repo_id.split("/")[-1].startswith("eval_"):
@@ -511,6 +523,7 @@ def generate(cfg: GenerateConfig) -> GenerationReport:
             "hold_s": cfg.hold_s,
             "max_episode_s": cfg.max_episode_s,
             "extra": cfg.extra,
+            "takeover": None if cfg.takeover is None else asdict(cfg.takeover),
             "episodes": previous + [asdict(r) for r in results],
         }
         (merged / GENERATION_FILE).write_text(json.dumps(summary, indent=1))
@@ -597,6 +610,29 @@ def build_parser() -> argparse.ArgumentParser:
         "--history-period-s", type=float, default=None, help="one wrench-history block mean (s; default 0.1)"
     )
     ap.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
+    tk = ap.add_argument_group(
+        "takeover recording (HG-DAgger-style)",
+        "a trained policy drives each episode, unrecorded, until the scripted operator takes over; the rest "
+        "is recorded as a demonstration (see lerobot_ccvla_sim/takeover.py)",
+    )
+    tk.add_argument("--takeover-policy", default=None, help="checkpoint …/checkpoints/last/pretrained_model")
+    tk.add_argument(
+        "--takeover-window-s",
+        type=float,
+        nargs=2,
+        default=(0.5, 12.0),
+        metavar=("LO", "HI"),
+        help="takeover time drawn uniformly from [LO, HI] s per scene",
+    )
+    tk.add_argument(
+        "--takeover-force-n", type=float, default=50.0, help="take over at once when |F| reaches this (N)"
+    )
+    tk.add_argument(
+        "--takeover-noise-scale", type=float, default=None, help="the policy's --policy.inference_noise_scale"
+    )
+    tk.add_argument(
+        "--takeover-chunk-smoothing", type=int, default=None, help="the policy's --policy.chunk_smoothing"
+    )
     return ap
 
 
@@ -608,6 +644,17 @@ def main(argv: list[str] | None = None) -> int:
         extra["history_period_s"] = args.history_period_s
     if args.physics_variation != "none":
         extra["physics_variation"] = args.physics_variation
+    takeover = None
+    if args.takeover_policy is not None:
+        from lerobot_ccvla_sim.takeover import TakeoverConfig
+
+        takeover = TakeoverConfig(
+            policy_path=args.takeover_policy,
+            window_s=tuple(args.takeover_window_s),
+            force_n=args.takeover_force_n,
+            inference_noise_scale=args.takeover_noise_scale,
+            chunk_smoothing=args.takeover_chunk_smoothing,
+        )
     cfg = GenerateConfig(
         task=args.task,
         num_episodes=args.num_episodes,
@@ -625,6 +672,7 @@ def main(argv: list[str] | None = None) -> int:
         video=args.video,
         progress=args.progress,
         extra=extra,
+        takeover=takeover,
     )
 
     def _terminate(signum: int, frame: Any) -> None:
@@ -655,6 +703,16 @@ def main(argv: list[str] | None = None) -> int:
         f"protective stops {stops}; "
         f"dataset now {rep.total_episodes} episodes / {rep.total_frames} frames"
     )
+    if cfg.takeover is not None:
+        from collections import Counter
+
+        reasons = Counter(r.takeover_reason for r in rep.episodes)
+        entries = Counter(r.takeover_entry for r in rep.episodes)
+        ticks = [r.takeover_tick for r in rep.episodes if r.takeover_tick is not None]
+        print(
+            f"takeover after {sorted(ticks)[len(ticks) // 2] / cfg.fps:.1f} s (median) of policy control: "
+            f"why {dict(reasons)}; expert entered at {dict(entries)}"
+        )
     print(
         f"wall {rep.wall_s:.1f} s (recording {rep.record_s:.1f} s with {cfg.workers} workers, merge "
         f"{rep.merge_s:.1f} s): {frames / cfg.fps / max(rep.record_s, 1e-9):.1f} sim s per wall s"

@@ -30,6 +30,10 @@ class Waypoint:
 class Expert(ABC):
     """Base class: :meth:`reset` once per episode, then :meth:`act` once per policy step."""
 
+    # True when reset() may be called in any state of the arm and the task (a takeover after a policy ran
+    # part of the episode) and continues the task from there; False: reset() assumes the episode's start.
+    takes_over = False
+
     @abstractmethod
     def reset(self, session: SimSession, rng: np.random.Generator) -> None: ...
 

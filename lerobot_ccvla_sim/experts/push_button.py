@@ -37,6 +37,14 @@ Phases (one action per policy step, 1/fps s):
 TCP below the cap-contact height then), :attr:`PushButtonExpert.press_start_step`,
 :attr:`PushButtonExpert.timed_out` and :attr:`PushButtonExpert.press_log` (per press step: step, newest block
 mean fz, filtered fz, previous and new commanded fz, N) report how the press went.
+
+Taking over mid-episode (:attr:`PushButtonExpert.takes_over`): :meth:`~PushButtonExpert.reset` starts from
+wherever the arm is, as an operator who takes the device from a policy would (HG-DAgger-style recovery data,
+:mod:`lerobot_ccvla_sim.takeover`). At an episode's start this is the approach above. Otherwise: a latched
+button → ``release`` then ``withdraw``; the tool loaded on the cap (measured fz ≥ ``TAKEOVER_CONTACT_N``,
+within ``TAKEOVER_ON_CAP_XY`` of the cap's axis) → ``press`` at the present load (the push ramp resumes from
+the measured fz, the pose target at the present x, y); above the cap, at most ``TAKEOVER_HOVER_MAX`` above
+the contact height → ``descend`` from the present height. :attr:`PushButtonExpert.entry` names which.
 """
 
 from __future__ import annotations
@@ -58,6 +66,9 @@ T_SEAT = 1.2  # s, seating time before the push ramp (the demanded axis reaches 
 DROP_BLOCK = 2.0  # N, block-mean drop below the running max that counts as the click
 DROP_NOW = 5.0  # N, filtered-wrench drop below the running max that counts as the click
 PRESS_TIMEOUT = 8.0  # s in the press phase before withdrawing without a click
+TAKEOVER_CONTACT_N = 1.0  # N, measured fz above which a takeover on the cap resumes the press
+TAKEOVER_HOVER_MAX = 0.04  # m above the contact height: the highest hover point, below it a takeover descends
+TAKEOVER_ON_CAP_XY = 0.006  # m, TCP distance from the cap's axis (x, y) that counts as on / above the cap
 
 
 def _minjerk(s: float) -> float:
@@ -67,6 +78,8 @@ def _minjerk(s: float) -> float:
 
 class PushButtonExpert(Expert):
     """Operator-like e-stop press; see the module docstring. ``noise=False`` gives the nominal operator."""
+
+    takes_over = True  # reset() continues from any state of the arm and the button (see the module docstring)
 
     def __init__(self, noise: bool = True, press_force: float | None = None) -> None:
         self.noise = noise
@@ -110,7 +123,34 @@ class PushButtonExpert(Expert):
         self._hover = np.array([xy[0], xy[1], z_hover])
         self._T_app = max(1.0, float(np.linalg.norm(self._hover - pos0)) / speed)
         self._T_desc = max(0.3, (z_hover - self._z_pre) / v_desc)
+        self._v_desc = v_desc
         self._grip0 = session.sim.gripper_width()
+        self.entry = self._enter_at_state(session, pos0)
+
+    def _enter_at_state(self, session: SimSession, pos: np.ndarray) -> str:
+        """Pick the first phase from the arm's and the button's present state; returns its name."""
+        if getattr(session.task, "latched", False):  # the click already happened: let go and withdraw
+            self.click_step, self.click_kind = 0, "before_takeover"
+            self._release(session)
+            return "release"
+        cap_xy = session.task.privileged_state()["housing_pos"][:2]
+        if float(np.linalg.norm(pos[:2] - cap_xy)) > TAKEOVER_ON_CAP_XY:
+            return "approach"
+        fz = float(session.current_wrench()[2])
+        below_hover = pos[2] < self._z_touch + TAKEOVER_HOVER_MAX
+        if fz >= TAKEOVER_CONTACT_N or below_hover:
+            self._hover[:2] = pos[:2]  # on / above the cap: carry on from here, not from a fresh aim point
+        if fz >= TAKEOVER_CONTACT_N:  # loaded on the cap: keep pressing from the present force
+            f0 = min(max(fz, F_SEAT), self._force)
+            self.phase, self._t_phase = "press", T_SEAT + (f0 - F_SEAT) / self._rate
+            self._fd_prev = f0
+            return "press"
+        if below_hover:  # above the cap, no higher than a hover point: straight down from here
+            self._hover = np.array([self._hover[0], self._hover[1], max(float(pos[2]), self._z_pre)])
+            self._T_desc = max(0.3, (self._hover[2] - self._z_pre) / self._v_desc)
+            self.phase, self._t_phase = "descend", 0.0
+            return "descend"
+        return "approach"
 
     @property
     def done(self) -> bool:
