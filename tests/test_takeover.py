@@ -100,13 +100,13 @@ def test_bad_takeover_settings_name_the_fix(tmp_path, trained_ccvla):
 
     with pytest.raises(GenerationError, match="model.safetensors"):
         gen(path=tmp_path)
-    with pytest.raises(GenerationError, match=r"cannot take over.*\['pb'\]"):
-        gen(task="wb_base")
+    with pytest.raises(GenerationError, match=r"cannot take over.*\['pb', 'wb'\]"):
+        gen(task="pi_base")
     with pytest.raises(GenerationError, match="takeover-window-s"):
         gen(window_s=(3.0, 1.0))
     with pytest.raises(GenerationError, match="takeover-force-n"):
         gen(force_n=0.0)
-    assert check_takeover_task("pb_ood") is None
+    assert check_takeover_task("pb_ood") is None and check_takeover_task("wb_ood") is None
     assert not (tmp_path / "d").exists()
 
 
@@ -135,3 +135,55 @@ def test_takeover_episodes_extend_a_demo_dataset_with_the_same_features(tmp_path
         assert len(states[k]) == eps[k]["frames"] and np.all(np.isfinite(states[k]))
         assert not np.allclose(states[k][0, :6], states[0][0, :6], atol=1e-4)
         assert actions[k].shape[1] == 13
+
+
+@pytest.fixture(scope="module")
+def wb_session():
+    from lerobot_ccvla_sim.tasks.wipe_board import WipeBoardTask
+
+    s = SimSession(WipeBoardTask("base", physics_variation="hidden"), SessionConfig())
+    yield s
+    s.close()
+
+
+def test_the_wipe_expert_keeps_its_demonstration_plan_at_the_start(wb_session):
+    from lerobot_ccvla_sim.experts.wipe import N_STROKES, WipeExpert
+
+    for seed in range(4):
+        wb_session.reset(np.random.default_rng(seed))
+        e = WipeExpert()
+        e.reset(wb_session, wb_session.operator_rng)
+        assert e.entry == "approach" and len(e.waypoints) == 4 + N_STROKES + 2
+        xs = [w.pos[0] for w in e.waypoints[4 : 4 + N_STROKES]]
+        assert xs[0] > e.waypoints[0].pos[0] and xs[1] < xs[0] and xs[2] > xs[1]  # x0 → x1 → x0 → x1
+
+
+@pytest.mark.parametrize(
+    ("handover", "entry"),
+    [
+        (lambda e, s: e._t > 2.0 and s.current_wrench()[2] < 1.0 and not s.task.is_success(), "descend"),
+        (lambda e, s: e._t > 5.0 and s.current_wrench()[2] > 20.0 and not s.task.is_success(), "wipe"),
+        (lambda e, s: s.task.is_success() and s.current_wrench()[2] > 20.0, "lift"),
+    ],
+    ids=["above_the_board", "mid_stroke", "board_clear"],
+)
+def test_a_fresh_wipe_expert_takes_over_mid_episode_and_finishes(wb_session, handover, entry):
+    from lerobot_ccvla_sim.experts.wipe import WipeExpert
+
+    s = wb_session
+    for seed in (5, 6):
+        s.reset(np.random.default_rng(seed))
+        first = WipeExpert()
+        first.reset(s, s.operator_rng)
+        _drive(s, first, handover)
+        pos_before, fz_before = s.sim.tcp_pose()[0].copy(), float(s.current_wrench()[2])
+        second = WipeExpert()
+        second.reset(s, np.random.default_rng(200 + seed))
+        assert second.entry == entry
+        a = second.act(s)
+        assert np.linalg.norm(a[:3] - pos_before) < 0.01  # no jump in the target
+        if entry == "wipe":  # the feed-forward continues near the present force instead of restarting at 0
+            assert a[9] >= min(fz_before, 40.0) - 5.0
+        s.apply_action(a)
+        m = _finish(s, second)
+        assert m["success"] == 1.0 and m["protective_stop"] == 0.0, (seed, entry, m)
