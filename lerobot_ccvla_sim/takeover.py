@@ -18,8 +18,8 @@ If the policy still trips the protective stop, the scene is rolled again with th
 stop, and at the episode's start after that (a plain demonstration), so every scene yields one episode.
 
 The expert must be able to start from any state (:attr:`~lerobot_ccvla_sim.experts.base.Expert.takes_over`;
-today the push-button and wiping experts: see :mod:`lerobot_ccvla_sim.experts.push_button` and
-:mod:`lerobot_ccvla_sim.experts.wipe`), else
+today the push-button, wiping and insertion experts: see :mod:`lerobot_ccvla_sim.experts.push_button`,
+:mod:`lerobot_ccvla_sim.experts.wipe` and :mod:`lerobot_ccvla_sim.experts.insert_plug`), else
 :func:`check_takeover_task` refuses the task.
 """
 

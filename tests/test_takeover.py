@@ -100,8 +100,8 @@ def test_bad_takeover_settings_name_the_fix(tmp_path, trained_ccvla):
 
     with pytest.raises(GenerationError, match="model.safetensors"):
         gen(path=tmp_path)
-    with pytest.raises(GenerationError, match=r"cannot take over.*\['pb', 'wb'\]"):
-        gen(task="pi_base")
+    with pytest.raises(GenerationError, match=r"cannot take over.*\['pb', 'pi', 'wb'\]"):
+        gen(task="ow_base")
     with pytest.raises(GenerationError, match="takeover-window-s"):
         gen(window_s=(3.0, 1.0))
     with pytest.raises(GenerationError, match="takeover-force-n"):
@@ -184,6 +184,54 @@ def test_a_fresh_wipe_expert_takes_over_mid_episode_and_finishes(wb_session, han
         assert np.linalg.norm(a[:3] - pos_before) < 0.01  # no jump in the target
         if entry == "wipe":  # the feed-forward continues near the present force instead of restarting at 0
             assert a[9] >= min(fz_before, 40.0) - 5.0
+        s.apply_action(a)
+        m = _finish(s, second)
+        assert m["success"] == 1.0 and m["protective_stop"] == 0.0, (seed, entry, m)
+
+
+@pytest.fixture(scope="module", params=["base", "pro"])
+def pi_session(request):
+    from lerobot_ccvla_sim.tasks.insert_plug import InsertPlugTask
+
+    s = SimSession(InsertPlugTask(request.param, physics_variation="hidden"), SessionConfig())
+    yield s
+    s.close()
+
+
+def test_the_insertion_expert_starts_every_episode_with_its_approach(pi_session):
+    from lerobot_ccvla_sim.experts.insert_plug import InsertPlugExpert
+
+    for seed in range(12):
+        pi_session.reset(np.random.default_rng(seed))
+        e = InsertPlugExpert()
+        e.reset(pi_session, pi_session.operator_rng)
+        assert e.entry == "approach" and e.phase == "approach"
+
+
+@pytest.mark.parametrize(
+    ("handover", "entry"),
+    [
+        (lambda e, s: e.phase == "descend" and e._t > 0.2, "descend"),
+        (lambda e, s: e.phase == "search" and e._t > 1.0, "settle"),
+        (lambda e, s: e.phase == "push" and s.task.pin_depths().min() > 0.003, "push"),
+    ],
+    ids=["above_the_socket", "searching", "pushing"],
+)
+def test_a_fresh_insertion_expert_takes_over_mid_episode_and_finishes(pi_session, handover, entry):
+    from lerobot_ccvla_sim.experts.insert_plug import InsertPlugExpert
+
+    s = pi_session
+    for seed in (7, 8):
+        s.reset(np.random.default_rng(seed))
+        first = InsertPlugExpert()
+        first.reset(s, s.operator_rng)
+        _drive(s, first, handover)
+        pos_before = s.sim.tcp_pose()[0].copy()
+        second = InsertPlugExpert()
+        second.reset(s, np.random.default_rng(300 + seed))
+        assert second.entry == entry
+        a = second.act(s)
+        assert np.linalg.norm(a[:3] - pos_before) < 0.005  # continues from where the plug is
         s.apply_action(a)
         m = _finish(s, second)
         assert m["success"] == 1.0 and m["protective_stop"] == 0.0, (seed, entry, m)

@@ -62,10 +62,15 @@ SEATED = 0.0165  # m below z_contact that means "pushed home" (success depth is 
 PUSH_S = 1.0  # s to move the target down to the push depth
 PUSH_DEPTH = 0.018  # m below z_contact (the head's stops seat at 19 mm)
 HOLD_S = 0.5  # s
+# m, TCP distance from the visible socket centre within which a takeover continues (PI-pro starts >= 12 mm)
+TAKEOVER_NEAR_XY = 0.010
 
 
 class InsertPlugExpert(Expert):
     """Force-searching plug insertion through VG-ACC (see the module docstring).
+
+    ``takes_over``: :meth:`reset` continues from the plug's present state (see :meth:`_enter_at_state`), so a
+    takeover after a policy drove part of the episode (:mod:`lerobot_ccvla_sim.takeover`) finishes the task.
 
     Args:
         hole_error: fixed lateral error (2,) m of the hole estimate (base frame), or None for a random one
@@ -74,6 +79,8 @@ class InsertPlugExpert(Expert):
         search: spiral-search after contact; False = straight push at the estimate (for ablations/tests).
         noise: False = exact yaw and face height (the lateral error still follows ``hole_error``).
     """
+
+    takes_over = True  # reset() continues from any state of the plug (see _enter_at_state)
 
     def __init__(self, hole_error: np.ndarray | None = None, search: bool = True, noise: bool = True) -> None:
         self.hole_error = None if hole_error is None else np.asarray(hole_error, dtype=float)
@@ -113,6 +120,37 @@ class InsertPlugExpert(Expert):
         self._phase_offset = 0.0
         self.log = []
         self._done = False
+        self.entry = self._enter_at_state(session, p)
+
+    def _enter_at_state(self, session: SimSession, p: dict) -> str:
+        """The first phase from the plug's present state (a takeover; at an episode's start: the approach).
+
+        Near the socket: seated → ``hold``; pins in the holes → ``push`` home from the present depth; touching
+        the face → ``settle`` and search around here; above the socket, at most 1 cm over the approach
+        waypoint → ``descend`` straight down from here. Elsewhere → ``approach``."""
+        pos = self.start_pos
+        if float(np.linalg.norm(pos[:2] - p["socket_pos"][:2])) > TAKEOVER_NEAR_XY:
+            return "approach"
+        self._target = pos.copy()
+        self.contact_xy = pos[:2].copy()
+        if session.task.is_success():
+            self._goto("hold")
+            return "hold"
+        face_tcp_z = float(p["socket_pos"][2] + p["tip_offset"])  # TCP height with the pin tips on the face
+        if float(session.task.pin_depths().min()) > DROP:  # in the holes: push home from where the plug is
+            self.z_contact = face_tcp_z
+            self._goto("push")
+            s0 = (self.z_contact - 0.001 - float(pos[2])) / (PUSH_DEPTH - 0.001)
+            self._t = float(np.clip(s0, 0.0, 1.0)) * PUSH_S
+            return "push"
+        if float(session.current_wrench()[2]) > F_CONTACT:
+            self._goto("settle")
+            return "settle"
+        if pos[2] <= self.above[2] + 0.01:
+            self.above = pos.copy()
+            self._goto("descend")
+            return "descend"
+        return "approach"
 
     @property
     def done(self) -> bool:
