@@ -41,7 +41,9 @@ class EpisodeResult:
     success: bool
     protective_stop: bool
     takeover_tick: int | None = None  # ticks a takeover policy drove before the recording (None: no policy)
-    takeover_reason: str = ""  # why the operator took over: "time", "force" or "stopped" (see takeover.py)
+    takeover_reason: str = (
+        ""  # why the operator took over: "time" or "force", maybe after a re-roll (takeover.py)
+    )
     takeover_entry: str = ""  # the expert's first phase after the takeover (e.g. "press", "release")
 
 
@@ -165,6 +167,9 @@ class EpisodeRecorder:
             ticks = tick + 1
             if done_tick is None and (teleop.operator_done or robot.protective_stop):
                 done_tick = tick
+            if self.cfg.end_on_success and robot.session.succeeded:  # where lerobot-eval's env terminates
+                done_tick = tick if done_tick is None else done_tick
+                break
             if done_tick is not None and tick - done_tick >= self.hold_ticks:
                 break
         dataset.save_episode(parallel_encoding=False)
@@ -186,11 +191,13 @@ class EpisodeRecorder:
 
     def _drive_until_takeover(self, dataset: LeRobotDataset, index: int) -> tuple[int, str]:
         """Let the takeover policy drive scene ``index`` (unrecorded) until the operator takes over; a scene
-        the policy stops is rolled again with an earlier takeover (see :mod:`lerobot_ccvla_sim.takeover`)."""
+        the policy stops or succeeds in first is rolled again with an earlier takeover (see
+        :mod:`lerobot_ccvla_sim.takeover`)."""
         from lerobot_ccvla_sim.takeover import RETRY_BEFORE_STOP_S, takeover_tick
 
         cfg = self.cfg
         until = takeover_tick(cfg.seed, index, cfg.takeover.window_s, cfg.fps)
+        first = ""
         for attempt in range(3):
             if attempt:
                 self.robot.reset_scene(index)
@@ -203,8 +210,10 @@ class EpisodeRecorder:
                 self._robot_observation_processor,
                 seed=(cfg.seed, index, attempt),
             )
-            if reason != "stopped":
-                return tick, reason if attempt == 0 else f"{reason} (rolled again after a stop)"
-            # roll again, handing over before the stop; the third roll hands over at once: a plain demo
+            if reason not in ("stopped", "succeeded"):
+                return tick, reason if attempt == 0 else f"{reason} (rolled again after {first})"
+            first = first if attempt else reason
+            # roll again, handing over before the policy's stop or success (after which an evaluation ends);
+            # the third roll hands over at once: a plain demonstration
             until = max(0, tick - round(RETRY_BEFORE_STOP_S * cfg.fps)) if attempt == 0 else 0
         raise AssertionError("unreachable: a roll with until=0 never stops")

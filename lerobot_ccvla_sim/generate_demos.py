@@ -130,6 +130,9 @@ class GenerateConfig:
     fps: int = 10  # frames per second = robot fps = dataset fps (Hz) (--fps)
     seed: int = 0  # robot base seed: episode k's scene is episode_rng(k) of --robot.seed=seed (--seed)
     hold_s: float = 0.5  # recorded time after the operator is done (s) (--hold-s)
+    # end each episode on the first frame at which the task succeeds, where lerobot-eval's env terminates
+    # (--end-on-success); False: the operator finishes (withdraws, lifts) and --hold-s follows
+    end_on_success: bool = False
     max_episode_s: float | None = None  # episode cap (s); None: the task's max_steps at 10 fps
     resume: bool = False  # append to an existing dataset at root (--resume)
     overwrite: bool = False  # replace an existing dataset at root once the new one is finished (--overwrite)
@@ -521,6 +524,7 @@ def generate(cfg: GenerateConfig) -> GenerationReport:
             "fps": cfg.fps,
             "image_size": cfg.image_size,
             "hold_s": cfg.hold_s,
+            "end_on_success": cfg.end_on_success,
             "max_episode_s": cfg.max_episode_s,
             "extra": cfg.extra,
             "takeover": None if cfg.takeover is None else asdict(cfg.takeover),
@@ -580,6 +584,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--robot.seed=SEED gives lerobot-record's episode k",
     )
     ap.add_argument("--hold-s", type=float, default=0.5, help="seconds recorded after the operator is done")
+    ap.add_argument(
+        "--end-on-success",
+        action="store_true",
+        help="end each episode on the frame the task succeeds (where lerobot-eval's env terminates), so no "
+        "frame shows a finished task that the policy could confuse with one not yet begun",
+    )
     ap.add_argument(
         "--max-episode-s", type=float, default=None, help="episode cap in seconds (default: the env's length)"
     )
@@ -665,6 +675,7 @@ def main(argv: list[str] | None = None) -> int:
         fps=args.fps,
         seed=args.seed,
         hold_s=args.hold_s,
+        end_on_success=args.end_on_success,
         max_episode_s=args.max_episode_s,
         resume=args.resume,
         overwrite=args.overwrite,

@@ -14,8 +14,10 @@ When the operator takes over (:func:`takeover_tick`, :meth:`PolicyDriver.run`):
 * at once when the measured contact force reaches ``force_n`` (default 50 N, below the 75 N protective
   stop: a watching operator intervenes before the robot stops itself).
 
-If the policy still trips the protective stop, the scene is rolled again with the takeover 1 s before the
-stop, and at the episode's start after that (a plain demonstration), so every scene yields one episode.
+If the policy still trips the protective stop, or succeeds before the takeover (``lerobot-eval`` would end
+the episode there, so what follows is never a state a policy meets), the scene is rolled again with the
+takeover 1 s earlier, and at the episode's start after that (a plain demonstration), so every scene yields
+one episode.
 
 The expert must be able to start from any state (:attr:`~lerobot_ccvla_sim.experts.base.Expert.takes_over`;
 today the push-button, wiping and insertion experts: see :mod:`lerobot_ccvla_sim.experts.push_button`,
@@ -141,9 +143,10 @@ class PolicyDriver:
         seed: tuple[int, ...] = (0,),
     ) -> tuple[int, str]:
         """Drive the robot from the episode's start for at most ``until_tick`` ticks; returns the tick at
-        which the operator takes over and why: ``"time"``, ``"force"`` (|F| reached ``force_n``) or
-        ``"stopped"`` (the protective stop tripped first). ``seed`` seeds torch for the policy's sampling
-        noise (the same scene, seed and checkpoint roll out the same way)."""
+        which the operator takes over and why: ``"time"``, ``"force"`` (|F| reached ``force_n``),
+        ``"stopped"`` (the protective stop tripped first) or ``"succeeded"`` (the task succeeded first).
+        ``seed`` seeds torch for the policy's sampling noise (the same scene, seed and checkpoint roll out the
+        same way)."""
         from lerobot.utils.constants import OBS_STR
         from lerobot.utils.feature_utils import build_dataset_frame
 
@@ -164,4 +167,6 @@ class PolicyDriver:
             k += 1
             if robot.protective_stop:
                 return tick + 1, "stopped"
+            if robot.session.succeeded:  # lerobot-eval's env would end the episode here
+                return tick + 1, "succeeded"
         return until_tick, "time"

@@ -235,3 +235,21 @@ def test_a_fresh_insertion_expert_takes_over_mid_episode_and_finishes(pi_session
         s.apply_action(a)
         m = _finish(s, second)
         assert m["success"] == 1.0 and m["protective_stop"] == 0.0, (seed, entry, m)
+
+
+def test_end_on_success_stops_the_episode_on_the_success_frame(tmp_path):
+    full, short = tmp_path / "full", tmp_path / "short"
+    for root, extra in ((full, ()), (short, ("--end-on-success",))):
+        proc = _generate(tmp_path, root, "--num-episodes", "1", "--workers", "1", *extra)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    meta = [json.loads((r / "meta" / "ccvla_generation.json").read_text()) for r in (full, short)]
+    (f,), (s,) = meta[0]["episodes"], meta[1]["episodes"]
+    assert f["success"] and s["success"] and f["operator_done"] and not s["operator_done"]
+    # the same scene and operator: the short episode is the full one cut at its first success frame
+    assert s["frames"] < f["frames"] - 3
+    _, states_f, actions_f = _load(full)
+    _, states_s, actions_s = _load(short)
+    n = s["frames"]
+    np.testing.assert_allclose(states_s[0], states_f[0][:n], atol=1e-5)
+    np.testing.assert_allclose(actions_s[0], actions_f[0][:n], atol=1e-5)
+    assert meta[1]["end_on_success"] is True and meta[0]["end_on_success"] is False
