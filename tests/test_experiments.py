@@ -107,6 +107,11 @@ def test_force_matters_plan_matches_budgets_and_keeps_eval_seeds_apart(tmp_path)
         assert names.index(s.name) > names.index(f"demos/{s.name.split('/')[2][:2]}")
     demo = next(s for s in steps if s.name == "demos/pi")
     assert "--num-episodes=100" in demo.cmd and "--task=pi_base" in demo.cmd
+    assert "--end-on-success" not in demo.cmd
+    r_eos = force_matters.Recipe(stage1_steps=300, stage2_steps=100, end_on_success=True)
+    plan_eos = force_matters.build_plan(tmp_path, ["pb"], ["pi0"], r_eos, 50, 1000)
+    demos = [s for s in plan_eos if s.name.startswith("demos/")]
+    assert [s.cmd.count("--end-on-success") for s in demos] == [1]
 
 
 def test_force_matters_refuses_demo_seeds_for_evaluation(tmp_path, capsys):

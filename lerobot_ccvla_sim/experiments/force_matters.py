@@ -79,6 +79,7 @@ class Recipe:
     history_period_s: float = 0.1  # one history block mean (s): 10 × 0.1 s = the last second
     wrench_label_lead: int = 0  # frames the wrench targets lead the pose targets (--policy.wrench_label_lead)
     relative_wrench: bool = False  # --policy.relative_wrench for the variants that see the wrench (not π0)
+    end_on_success: bool = False  # demonstrations end on the task's success frame (ccvla-generate-demos flag)
 
 
 def demo_step(work: Path, fam_id: str, fam: Family, r: Recipe) -> Step:
@@ -97,6 +98,7 @@ def demo_step(work: Path, fam_id: str, fam: Family, r: Recipe) -> Step:
             f"--history-period-s={r.history_period_s}",
             "--overwrite",
             "--no-progress",
+            *(["--end-on-success"] if r.end_on_success else []),
         ],
         out_dir=root,
         estimate_s=fam.demos * DEMO_S_PER_EPISODE[fam_id],
@@ -372,6 +374,12 @@ def main(argv: list[str] | None = None) -> int:
         help="--policy.relative_wrench for every variant that sees the wrench (π0 keeps absolute labels)",
     )
     ap.add_argument(
+        "--end-on-success",
+        action="store_true",
+        help="demonstrations end on the frame the task succeeds, where lerobot-eval's env terminates "
+        "(ccvla-generate-demos --end-on-success)",
+    )
+    ap.add_argument(
         "--eval-noise-scale",
         type=parse_noise_scales,
         default=None,
@@ -402,6 +410,7 @@ def main(argv: list[str] | None = None) -> int:
         history_period_s=args.history_period_s,
         wrench_label_lead=args.wrench_label_lead,
         relative_wrench=args.relative_wrench,
+        end_on_success=args.end_on_success,
     )
     work = args.work_dir.resolve()
     steps = build_plan(

@@ -304,6 +304,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--stage2-steps", type=int, default=None, help=f"stage II steps (default {d.stage2_steps})"
     )
+    ap.add_argument(
+        "--end-on-success",
+        action="store_true",
+        help="demonstrations end on the frame the task succeeds (ccvla-generate-demos --end-on-success)",
+    )
     ap.add_argument("--eval-noise-scale", type=parse_noise_scales, default=None, help="as force_matters'")
     ap.add_argument("--eval-chunk-smoothing", type=parse_smoothing, default=None, help="as force_matters'")
     ap.add_argument("--dry-run", action="store_true", help="print the plan and its planned time, then exit")
@@ -325,6 +330,7 @@ def resolve(args: argparse.Namespace) -> tuple[Plan, Recipe]:
         stage1_steps=args.stage1_steps or s1,
         stage2_steps=args.stage2_steps or s2,
         warmup_steps=min(Recipe.warmup_steps, max(1, (args.stage1_steps or s1) // 4)),
+        end_on_success=args.end_on_success,
     )
     plan = Plan(
         families=families,
