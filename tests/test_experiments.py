@@ -39,6 +39,53 @@ def test_runner_skips_finished_steps_and_restarts_failed_ones_cleanly(tmp_path):
     assert json.loads((b / DONE_MARKER).read_text())["cmd"] == steps[1].cmd
 
 
+def _timed(out: Path, reads: Path | None = None, sleep: float = 0.0) -> list[str]:
+    """A step that (after ``sleep`` s) copies ``reads``/result.txt into ``out``, logging its start and end."""
+    code = "import pathlib, time, json; t0 = time.time(); "
+    code += f"time.sleep({sleep}); o = pathlib.Path({str(out)!r}); o.mkdir(parents=True, exist_ok=True); "
+    src = "'root'" if reads is None else f"pathlib.Path({str(reads)!r}).joinpath('result.txt').read_text()"
+    code += f"(o / 'result.txt').write_text({src} + '>' + o.name); "
+    code += "(o / 'times.json').write_text(json.dumps([t0, time.time()]))"
+    return [sys.executable, "-c", code]
+
+
+def test_parallel_runner_starts_a_step_only_after_the_steps_it_reads(tmp_path):
+    from lerobot_ccvla_sim.experiments.pipeline import depends_on
+
+    d, a, b, c = (tmp_path / n for n in ("data", "a", "b", "c"))
+    steps = [
+        Step("data", _timed(d, sleep=0.5), d, 1.0),
+        Step("a", [*_timed(a, d, sleep=1.0), f"--dataset.root={d}"], a, 1.0),
+        Step("b", [*_timed(b, d, sleep=1.0), f"--dataset.root={d}"], b, 1.0),
+        Step("c", [*_timed(c, a), f"--policy.path={a}/checkpoints/last"], c, 1.0),
+    ]
+    assert [x.name for x in depends_on(steps[3], steps[:3])] == ["a"]
+    assert depends_on(steps[1], steps[:1]) == steps[:1] and depends_on(steps[0], []) == []
+    assert (
+        depends_on(Step("x", ["--root=/tmp/data2"], tmp_path, 1.0), [Step("y", [], Path("/tmp/data"), 1)])
+        == []
+    )
+    walls = run_steps(steps, tmp_path / "logs", progress=False, jobs=2)
+    assert set(walls) == {"data", "a", "b", "c"}
+    assert (c / "result.txt").read_text() == "root>data>a>c"
+    t = {x.name: json.loads((x.out_dir / "times.json").read_text()) for x in steps}
+    assert t["a"][0] >= t["data"][1] and t["b"][0] >= t["data"][1] and t["c"][0] >= t["a"][1]
+    assert t["a"][0] < t["b"][1] and t["b"][0] < t["a"][1]  # a and b ran at the same time
+    for x in steps:
+        assert json.loads(x.marker.read_text())["cpu_s"] > 0.0
+
+    e, f = tmp_path / "e", tmp_path / "f"  # a failure: what depends on it never starts, the rest finish
+    more = [
+        Step("e", _writer(e, "E", fail=True), e, 1.0),
+        Step("f", [*_timed(f, e), f"--dataset.root={e}"], f, 1.0),
+    ]
+    with pytest.raises(StepFailed, match="step e failed"):
+        run_steps(steps + more, tmp_path / "logs", progress=False, jobs=2)
+    assert not f.exists()
+    with pytest.raises(ValueError, match="jobs"):
+        run_steps(steps, tmp_path / "logs", progress=False, jobs=0)
+
+
 def test_wilson_interval_matches_the_closed_form():
     lo, hi = results.wilson(25, 50)
     assert lo == pytest.approx(0.3664, abs=1e-4) and hi == pytest.approx(0.6336, abs=1e-4)

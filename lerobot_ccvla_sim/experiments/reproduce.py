@@ -311,6 +311,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--eval-noise-scale", type=parse_noise_scales, default=None, help="as force_matters'")
     ap.add_argument("--eval-chunk-smoothing", type=parse_smoothing, default=None, help="as force_matters'")
+    ap.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        help="steps run at once, each after the steps it reads (default: 2 with --quick, whose steps are "
+        "mostly process start-up; else 1: full-size trainings on two cores slow each other down ~7x)",
+    )
     ap.add_argument("--dry-run", action="store_true", help="print the plan and its planned time, then exit")
     ap.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     return ap
@@ -354,6 +361,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--full and --quick exclude each other")
     if args.seed < 1000:
         ap.error(f"--seed {args.seed} overlaps the demonstration seeds [0, 1000): use >= 1000")
+    if args.jobs is not None and args.jobs < 1:
+        ap.error(f"--jobs {args.jobs} must be >= 1")
     plan, recipe = resolve(args)
     work = args.work_dir.resolve()
     steps = build_plan(work, plan, recipe)
@@ -367,7 +376,8 @@ def main(argv: list[str] | None = None) -> int:
     t0, cpu0 = time.perf_counter(), children_cpu_s()
     rc = 0
     try:
-        run_steps(steps, work / "logs", progress=args.progress)
+        jobs = args.jobs if args.jobs is not None else (2 if args.quick else 1)
+        run_steps(steps, work / "logs", progress=args.progress, jobs=jobs)
     except StepFailed as e:
         print(e, file=sys.stderr)
         rc = 1
