@@ -20,8 +20,8 @@ takeover 1 s earlier, and at the episode's start after that (a plain demonstrati
 one episode.
 
 The expert must be able to start from any state (:attr:`~lerobot_ccvla_sim.experts.base.Expert.takes_over`;
-today the push-button, wiping and insertion experts: see :mod:`lerobot_ccvla_sim.experts.push_button`,
-:mod:`lerobot_ccvla_sim.experts.wipe` and :mod:`lerobot_ccvla_sim.experts.insert_plug`), else
+every task family's: :mod:`lerobot_ccvla_sim.experts.push_button`, :mod:`~lerobot_ccvla_sim.experts.wipe`,
+:mod:`~lerobot_ccvla_sim.experts.insert_plug`, :mod:`~lerobot_ccvla_sim.experts.open_window`), else
 :func:`check_takeover_task` refuses the task.
 """
 

@@ -100,14 +100,21 @@ def test_bad_takeover_settings_name_the_fix(tmp_path, trained_ccvla):
 
     with pytest.raises(GenerationError, match="model.safetensors"):
         gen(path=tmp_path)
-    with pytest.raises(GenerationError, match=r"cannot take over.*\['pb', 'pi', 'wb'\]"):
-        gen(task="ow_base")
     with pytest.raises(GenerationError, match="takeover-window-s"):
         gen(window_s=(3.0, 1.0))
     with pytest.raises(GenerationError, match="takeover-force-n"):
         gen(force_n=0.0)
-    assert check_takeover_task("pb_ood") is None and check_takeover_task("wb_ood") is None
     assert not (tmp_path / "d").exists()
+
+
+def test_every_task_family_can_take_over_and_a_plan_only_expert_is_refused(monkeypatch):
+    from lerobot_ccvla_sim import experts
+
+    for task in ("pb_base", "pb_ood", "pi_base", "pi_pro", "ow_base", "wb_base", "wb_ood"):
+        assert check_takeover_task(task) is None, task
+    monkeypatch.setitem(experts.EXPERT_CLASSES, "zz", ("lerobot_ccvla_sim.experts.base", "WaypointExpert"))
+    reason = check_takeover_task("zz_base")
+    assert "cannot take over" in reason and "['ow', 'pb', 'pi', 'wb']" in reason
 
 
 def test_takeover_episodes_extend_a_demo_dataset_with_the_same_features(tmp_path, trained_ccvla):
@@ -253,3 +260,61 @@ def test_end_on_success_stops_the_episode_on_the_success_frame(tmp_path):
     np.testing.assert_allclose(states_s[0], states_f[0][:n], atol=1e-5)
     np.testing.assert_allclose(actions_s[0], actions_f[0][:n], atol=1e-5)
     assert meta[1]["end_on_success"] is True and meta[0]["end_on_success"] is False
+
+
+@pytest.fixture(scope="module")
+def ow_session():
+    from lerobot_ccvla_sim.tasks.open_window import OpenWindowTask
+
+    s = SimSession(OpenWindowTask("base", physics_variation="hidden"), SessionConfig())
+    yield s
+    s.close()
+
+
+def test_the_window_expert_starts_every_episode_with_its_approach(ow_session):
+    from lerobot_ccvla_sim.experts.open_window import OpenWindowExpert
+
+    for seed in range(6):
+        ow_session.reset(np.random.default_rng(seed))
+        e = OpenWindowExpert()
+        e.reset(ow_session, ow_session.operator_rng)
+        assert e.entry == "approach" and [g.name for g in e._segments][:4] == [
+            "approach",
+            "descend",
+            "close",
+            "settle",
+        ]
+
+
+def _angle_deg(s: SimSession) -> float:
+    return float(np.degrees(s.task.window_angle(s.sim)))
+
+
+@pytest.mark.parametrize(
+    ("handover", "entry"),
+    [
+        (lambda e, s: e.segment == "pull" and _angle_deg(s) > 10.0, "settle"),
+        (lambda e, s: e.segment == "release", "hold"),
+        (lambda e, s: e.segment == "move_over", "rise"),
+        (lambda e, s: e.segment == "push" and _angle_deg(s) > 60.0, "rise"),
+    ],
+    ids=["pulling", "at_the_handle_after_ow1", "over_the_sash", "pushing"],
+)
+def test_a_fresh_window_expert_takes_over_mid_episode_and_finishes(ow_session, handover, entry):
+    from lerobot_ccvla_sim.experts.open_window import OpenWindowExpert
+
+    s = ow_session
+    for seed in (9, 10):
+        s.reset(np.random.default_rng(seed))
+        first = OpenWindowExpert()
+        first.reset(s, s.operator_rng)
+        _drive(s, first, handover)
+        pos_before = s.sim.tcp_pose()[0].copy()
+        second = OpenWindowExpert()
+        second.reset(s, np.random.default_rng(400 + seed))
+        assert second.entry == entry
+        a = second.act(s)
+        assert np.linalg.norm(a[:3] - pos_before) < 0.02
+        s.apply_action(a)
+        m = _finish(s, second)
+        assert m["success"] == 1.0 and m["protective_stop"] == 0.0, (seed, entry, m)

@@ -64,6 +64,9 @@ PUSH_FORCE_MAX = 25.0  # N, ceiling of the adaptive push force
 FORCE_RATE = 15.0  # N/s, how fast the operator leans in while the sash lags the plan (and eases off)
 LAG_DEG = 2.0  # the sash lagging the plan by more than this (deg) means "push harder"
 EXTRA_S = 4.0  # s a pull / push may run past its planned end while the sash still lags the goal
+TAKEOVER_NEAR = 0.015  # m: a takeover this close to the handle (or the push point) continues from there
+TAKEOVER_GRASPED_W = 0.04  # m: a gripper this closed near the handle holds it (closed on the bar: ≈ 0.023)
+TAKEOVER_OW1_DEG = 25.0  # a takeover below this angle (the task's OW-1) pulls first, above it pushes
 
 Pose = tuple[np.ndarray, np.ndarray, float, np.ndarray]  # pos (3,), quat (4,), gripper (m), wrench (6,)
 
@@ -102,7 +105,14 @@ def _line(p0: Pose, p1: Pose) -> Callable[[float], Pose]:
 
 
 class OpenWindowExpert(Expert):
-    """Scripted two-phase window opener; see the module docstring."""
+    """Scripted two-phase window opener; see the module docstring.
+
+    ``takes_over``: :meth:`reset` continues from the window's and the arm's present state (see
+    :meth:`_enter_at_state`), so a takeover after a policy drove part of the episode
+    (:mod:`lerobot_ccvla_sim.takeover`) finishes the task; on a closed window it is the demonstration.
+    """
+
+    takes_over = True
 
     def __init__(
         self,
@@ -147,7 +157,29 @@ class OpenWindowExpert(Expert):
         self._extra = 0.0  # s the current pull / push has run past its planned end
         self.max_pull_force = 0.0  # N, largest adaptive pull force used (diagnostics)
         self.max_push_force = 0.0  # N, largest adaptive push force used
-        self._plan_grasp_and_pull()
+        self.entry = self._enter_at_state()
+
+    def _enter_at_state(self) -> str:
+        """Plan from the present state; returns the first segment's name.
+
+        Window below ``TAKEOVER_OW1_DEG``: holding the handle → ``pull`` on from the present angle, else
+        (re)grasp the handle where it is now and pull (on a closed window: the demonstration's approach).
+        Between OW-1 and the push goal: at the handle → release and push as planned, elsewhere → rise and
+        move over the gap, then push. Past the push goal → retreat."""
+        sim = self.session.sim
+        th = self.task.window_angle(sim)
+        pos = sim.tcp_pose()[0]
+        near_handle = float(np.linalg.norm(pos - self._handle(th))) < TAKEOVER_NEAR
+        if math.degrees(th) < TAKEOVER_OW1_DEG:
+            grasped = near_handle and sim.gripper_width() < TAKEOVER_GRASPED_W and th > 0.0
+            self._plan_grasp_and_pull(th, grasped=grasped)
+        elif math.degrees(th) < self.push_deg - LAG_DEG:
+            self._stage = 1
+            self._plan_release_and_push(from_elsewhere=not near_handle)
+        else:
+            self._stage = 2
+            self._plan_retreat(from_measured=True)
+        return self.segment
 
     @property
     def done(self) -> bool:
@@ -201,36 +233,48 @@ class OpenWindowExpert(Expert):
         return self._force
 
     # ------------------------------------------------------------------ planning
-    def _plan_grasp_and_pull(self) -> None:
+    def _plan_grasp_and_pull(self, th0: float = 0.0, grasped: bool = False) -> None:
+        """Grasp the handle at sash angle ``th0`` (rad; 0 = closed) and pull to ``pull_deg``; ``grasped``: the
+        tool already holds it, so settle and pull at once."""
         start = self._measured()
-        q0 = _quat(self._yaw(0.0), self.tilt)
+        q0 = _quat(self._yaw(th0), self.tilt)
         zero = np.zeros(6)
-        above = (self._handle(0.0, LIFT - 0.03), q0, self.open_w, zero)
-        at = (self._handle(0.0), q0, self.open_w, zero)
-        closed = (self._handle(0.0), q0, 0.0, zero)
+        above = (self._handle(th0, LIFT - 0.03), q0, self.open_w, zero)
+        at = (self._handle(th0), q0, self.open_w, zero)
+        closed = (self._handle(th0), q0, 0.0, zero)
         dist = float(np.linalg.norm(above[0] - start[0]))
-        th1 = math.radians(self.pull_deg)
+        th1 = max(math.radians(self.pull_deg), th0)
 
         sim = self.session.sim
         max_lead = math.radians(MAX_LEAD_DEG)
 
         def pull(s: float) -> Pose:
             th_m = self._angle(sim, math.inf)
-            f = self._adapt(th1 * s, PULL_FORCE, PULL_FORCE_MAX)
+            th_plan = th0 + (th1 - th0) * s
+            f = self._adapt(th_plan, PULL_FORCE, PULL_FORCE_MAX)
             self.max_pull_force = max(self.max_pull_force, f)
-            th = min(th1 * s, th_m + max_lead)
+            th = min(th_plan, th_m + max_lead)
             w = np.concatenate([-f * self._tangent(th) * min(1.0, 4 * s), np.zeros(3)])
             return self._handle(th), _quat(self._yaw(th), self.tilt), 0.0, w
 
+        pulling = _Segment(self._dur(0.6 + (th1 - th0) * self.p["handle_r"] / 0.05), pull, "pull")
+        if grasped:
+            self._segments = [
+                _Segment(0.3, _line(start, (closed[0], closed[1], 0.0, zero)), "settle"),
+                pulling,
+            ]
+            return
         self._segments = [
             _Segment(self._dur(max(1.2, dist / 0.12)), _line(start, above), "approach"),
             _Segment(self._dur(1.0), _line(above, at), "descend"),
             _Segment(self._dur(0.6), _line(at, closed), "close"),
             _Segment(0.3, _line(closed, closed), "settle"),
-            _Segment(self._dur(0.6 + th1 * self.p["handle_r"] / 0.05), pull, "pull"),
+            pulling,
         ]
 
-    def _plan_release_and_push(self) -> None:
+    def _plan_release_and_push(self, from_elsewhere: bool = False) -> None:
+        """Let go of the handle, move over the gap behind the sash and push it open; ``from_elsewhere``:
+        the tool is not at the handle (a takeover), so it opens, rises and moves over from where it is."""
         th = self._angle(self.session.sim, math.radians(self.pull_deg))
         self.pull_reached_deg = math.degrees(self.task.window_angle(self.session.sim))
         zero = np.zeros(6)
@@ -261,17 +305,30 @@ class OpenWindowExpert(Expert):
             return pos, _quat(self._yaw(th_t), self.tilt), 0.0, w
 
         arc = (th_goal - th) * self.push_r
+        if from_elsewhere:
+            pos, quat, _, _ = self._measured()
+            up = np.array([pos[0], pos[1], max(float(pos[2]), float(lifted[0][2]))])
+            first = [
+                _Segment(self._dur(0.8), _line(self._measured(), (up, quat, self.open_w, zero)), "rise"),
+                _Segment(self._dur(0.8), _line((up, quat, self.open_w, zero), lifted), "lift"),
+            ]
+        else:
+            first = [
+                _Segment(0.4, _line(hold, hold), "hold"),
+                _Segment(self._dur(0.5), _line(hold, released), "release"),
+                _Segment(self._dur(0.8), _line(released, lifted), "lift"),
+            ]
         self._segments = [
-            _Segment(0.4, _line(hold, hold), "hold"),
-            _Segment(self._dur(0.5), _line(hold, released), "release"),
-            _Segment(self._dur(0.8), _line(released, lifted), "lift"),
+            *first,
             _Segment(self._dur(1.2), _line(lifted, over), "move_over"),
             _Segment(self._dur(1.0), _line(over, down), "descend_gap"),
             _Segment(self._dur(0.6), _line(down, touch), "touch"),
             _Segment(self._dur(0.6 + arc / 0.05), push, "push", shape=False),
         ]
 
-    def _plan_retreat(self) -> None:
+    def _plan_retreat(self, from_measured: bool = False) -> None:
+        """Back off the sash's outer face and lift; ``from_measured``: a takeover, so away from the push point
+        it just lifts from where it is."""
         th = self._angle(self.session.sim, math.radians(self.push_deg))
         zero = np.zeros(6)
         q_th = _quat(self._yaw(th), self.tilt)
@@ -285,6 +342,11 @@ class OpenWindowExpert(Expert):
             zero,
         )
         up = (self.task.sash_point(th, u_touch + 0.03, self.push_r, top + LIFT), q_th, 0.0, zero)
+        if from_measured and float(np.linalg.norm(self._measured()[0] - here[0])) > TAKEOVER_NEAR:
+            pos, quat, grip, _ = self._measured()
+            raised = (pos + np.array([0.0, 0.0, 0.05]), quat, grip, zero)
+            self._segments = [_Segment(self._dur(1.0), _line(self._measured(), raised), "lift_away")]
+            return
         self._segments = [
             _Segment(self._dur(0.6), _line(here, back), "back_off"),
             _Segment(self._dur(0.8), _line(back, up), "lift_away"),
