@@ -155,10 +155,14 @@ def test_force_matters_plan_matches_budgets_and_keeps_eval_seeds_apart(tmp_path)
     demo = next(s for s in steps if s.name == "demos/pi")
     assert "--num-episodes=100" in demo.cmd and "--task=pi_base" in demo.cmd
     assert "--end-on-success" not in demo.cmd
-    r_eos = force_matters.Recipe(stage1_steps=300, stage2_steps=100, end_on_success=True)
-    plan_eos = force_matters.build_plan(tmp_path, ["pb"], ["pi0"], r_eos, 50, 1000)
+    r_eos = force_matters.Recipe(stage1_steps=300, stage2_steps=100, end_on_success=("wb",))
+    plan_eos = force_matters.build_plan(tmp_path, ["pb", "wb"], ["pi0"], r_eos, 50, 1000)
     demos = [s for s in plan_eos if s.name.startswith("demos/")]
-    assert [s.cmd.count("--end-on-success") for s in demos] == [1]
+    assert [s.cmd.count("--end-on-success") for s in demos] == [0, 1]  # per family, as chosen on validation
+    assert force_matters.parse_families("all") == tuple(force_matters.FAMILIES)
+    assert force_matters.parse_families("wb,pi") == ("wb", "pi")
+    with pytest.raises(argparse.ArgumentTypeError):
+        force_matters.parse_families("wb,xx")
 
 
 def test_force_matters_refuses_demo_seeds_for_evaluation(tmp_path, capsys):

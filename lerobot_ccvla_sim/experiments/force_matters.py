@@ -79,7 +79,7 @@ class Recipe:
     history_period_s: float = 0.1  # one history block mean (s): 10 × 0.1 s = the last second
     wrench_label_lead: int = 0  # frames the wrench targets lead the pose targets (--policy.wrench_label_lead)
     relative_wrench: bool = False  # --policy.relative_wrench for the variants that see the wrench (not π0)
-    end_on_success: bool = False  # demonstrations end on the task's success frame (ccvla-generate-demos flag)
+    end_on_success: tuple[str, ...] = ()  # families whose demonstrations end on the task's success frame
 
 
 def demo_step(work: Path, fam_id: str, fam: Family, r: Recipe) -> Step:
@@ -98,7 +98,7 @@ def demo_step(work: Path, fam_id: str, fam: Family, r: Recipe) -> Step:
             f"--history-period-s={r.history_period_s}",
             "--overwrite",
             "--no-progress",
-            *(["--end-on-success"] if r.end_on_success else []),
+            *(["--end-on-success"] if fam_id in r.end_on_success else []),
         ],
         out_dir=root,
         estimate_s=fam.demos * DEMO_S_PER_EPISODE[fam_id],
@@ -319,6 +319,13 @@ def parse_noise_scales(text: str) -> dict[str, float]:
     return out
 
 
+def parse_families(text: str) -> tuple[str, ...]:
+    """A comma list of family ids (``pb,wb``) or ``all``."""
+    if text.strip() == "all":
+        return tuple(FAMILIES)
+    return tuple(csv_choices(tuple(FAMILIES))(text))
+
+
 def csv_choices(choices: tuple[str, ...] | dict) -> callable:
     """An argparse type: comma-separated values, each one of ``choices``."""
 
@@ -375,9 +382,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument(
         "--end-on-success",
-        action="store_true",
-        help="demonstrations end on the frame the task succeeds, where lerobot-eval's env terminates "
-        "(ccvla-generate-demos --end-on-success)",
+        type=parse_families,
+        nargs="?",
+        const=tuple(FAMILIES),
+        default=(),
+        help="these families' demonstrations (comma list; bare flag: all) end on the frame the task "
+        "succeeds, where lerobot-eval's env terminates (ccvla-generate-demos --end-on-success); choose it on "
+        "validation seeds",
     )
     ap.add_argument(
         "--eval-noise-scale",

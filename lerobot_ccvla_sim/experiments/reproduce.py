@@ -36,6 +36,7 @@ from lerobot_ccvla_sim.experiments.force_matters import (
     csv_choices,
     demo_step,
     eval_step,
+    parse_families,
     parse_noise_scales,
     parse_smoothing,
     pretrained,
@@ -306,8 +307,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument(
         "--end-on-success",
-        action="store_true",
-        help="demonstrations end on the frame the task succeeds (ccvla-generate-demos --end-on-success)",
+        type=parse_families,
+        nargs="?",
+        const=tuple(FAMILIES),
+        default=(),
+        help="as force_matters': these families' demonstrations end on the frame the task succeeds",
     )
     ap.add_argument("--eval-noise-scale", type=parse_noise_scales, default=None, help="as force_matters'")
     ap.add_argument("--eval-chunk-smoothing", type=parse_smoothing, default=None, help="as force_matters'")
