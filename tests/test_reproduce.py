@@ -128,7 +128,9 @@ def test_quick_reproduction_runs_end_to_end_through_the_clis(tmp_path):
     assert all(c["episodes"] == 1 for c in data["cells"])
     cost = data["cost"]
     assert cost["cpu_s"] > 0 and cost["wall_s"] > 0 and cost["steps_cpu_s"] > 0
-    assert cost["steps_wall_s"] == pytest.approx(cost["wall_s"], rel=0.2)  # the steps are the call
+    # the steps are the call, two at a time (--quick runs --jobs 2): their summed wall time lies between the
+    # call's and twice it, and well above it when independent trainings and evaluations overlapped
+    assert 1.2 * cost["wall_s"] < cost["steps_wall_s"] < 2.1 * cost["wall_s"]
     md = (work / "results.md").read_text()
     for title in ("Fig. 6 analogue", "Table I analogue", "Table II analogue"):
         assert title in md
