@@ -319,6 +319,20 @@ def parse_noise_scales(text: str) -> dict[str, float]:
     return out
 
 
+def add_end_on_success_flag(ap: argparse.ArgumentParser) -> None:
+    """``--end-on-success [FAMILIES]`` (-> ``Recipe.end_on_success``), shared with ``reproduce``."""
+    ap.add_argument(
+        "--end-on-success",
+        type=parse_families,
+        nargs="?",
+        const=tuple(FAMILIES),
+        default=(),
+        help="these families' demonstrations (comma list; bare flag: all) end on the frame the task "
+        "succeeds, where lerobot-eval's env terminates (ccvla-generate-demos --end-on-success); choose it on "
+        "validation seeds",
+    )
+
+
 def parse_families(text: str) -> tuple[str, ...]:
     """A comma list of family ids (``pb,wb``) or ``all``."""
     if text.strip() == "all":
@@ -380,16 +394,7 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="--policy.relative_wrench for every variant that sees the wrench (π0 keeps absolute labels)",
     )
-    ap.add_argument(
-        "--end-on-success",
-        type=parse_families,
-        nargs="?",
-        const=tuple(FAMILIES),
-        default=(),
-        help="these families' demonstrations (comma list; bare flag: all) end on the frame the task "
-        "succeeds, where lerobot-eval's env terminates (ccvla-generate-demos --end-on-success); choose it on "
-        "validation seeds",
-    )
+    add_end_on_success_flag(ap)
     ap.add_argument(
         "--eval-noise-scale",
         type=parse_noise_scales,

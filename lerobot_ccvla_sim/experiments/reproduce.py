@@ -33,10 +33,10 @@ from lerobot_ccvla_sim.experiments import report
 from lerobot_ccvla_sim.experiments.force_matters import (
     FAMILIES,
     Recipe,
+    add_end_on_success_flag,
     csv_choices,
     demo_step,
     eval_step,
-    parse_families,
     parse_noise_scales,
     parse_smoothing,
     pretrained,
@@ -305,14 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--stage2-steps", type=int, default=None, help=f"stage II steps (default {d.stage2_steps})"
     )
-    ap.add_argument(
-        "--end-on-success",
-        type=parse_families,
-        nargs="?",
-        const=tuple(FAMILIES),
-        default=(),
-        help="as force_matters': these families' demonstrations end on the frame the task succeeds",
-    )
+    add_end_on_success_flag(ap)
     ap.add_argument("--eval-noise-scale", type=parse_noise_scales, default=None, help="as force_matters'")
     ap.add_argument("--eval-chunk-smoothing", type=parse_smoothing, default=None, help="as force_matters'")
     ap.add_argument(
