@@ -23,6 +23,11 @@ The expert must be able to start from any state (:attr:`~lerobot_ccvla_sim.exper
 every task family's: :mod:`lerobot_ccvla_sim.experts.push_button`, :mod:`~lerobot_ccvla_sim.experts.wipe`,
 :mod:`~lerobot_ccvla_sim.experts.insert_plug`, :mod:`~lerobot_ccvla_sim.experts.open_window`), else
 :func:`check_takeover_task` refuses the task.
+
+Measured here (README, Results): one round of 100 takeover episodes on top of 50 demonstrations made the
+tiny CPU policy worse on PB (14 → 4 %) and WB (64 → 8 %): on PB its takeovers label one ambiguous hover state
+both ways, on WB the wiping expert's entry settles 0.8 s before it strokes, and those stationary-press labels
+taught the policy to stall. Consistent labels in the states a policy reaches are the point: check them first.
 """
 
 from __future__ import annotations
