@@ -76,6 +76,31 @@ def test_full_plan_defines_baselines_as_the_paper_and_matches_budgets(tmp_path):
     assert _flag(by["eval/ccvla/pb_base"], "policy.inference_noise_scale") == "0.5"
 
 
+def test_validated_sampling_and_demo_ending_are_the_defaults_and_flags_override_them_per_family(tmp_path):
+    from lerobot_ccvla_sim.experiments import force_matters as fm
+
+    steps, plan, r = _plan(["--families", "pb,wb", "--methods", "dp,ccvla"], tmp_path)
+    by = {s.name: s for s in steps}
+    for fam, cond in (("pb", "pb_base"), ("wb", "wb_base")):
+        step = by[f"eval/ccvla/{cond}"]
+        assert float(_flag(step, "policy.inference_noise_scale")) == fm.VALIDATED_NOISE_SCALES[fam]
+        assert int(_flag(step, "policy.chunk_smoothing")) == fm.VALIDATED_SMOOTHING[fam]
+        assert _flag(by[f"eval/dp/{cond}"], "policy.inference_noise_scale") is None  # DP: no π0 sampling
+    assert r.end_on_success == fm.VALIDATED_END_ON_SUCCESS == ("wb",)
+    assert "--end-on-success" in by["demos/wb"].cmd and "--end-on-success" not in by["demos/pb"].cmd
+    # a flag replaces the validated value of the families it names only; "none" turns demo ending off
+    argv = ["--families", "pb,wb", "--methods", "ccvla", "--eval-noise-scale", "wb=1"]
+    steps, *_ = _plan([*argv, "--eval-chunk-smoothing", "pb=0", "--end-on-success", "none"], tmp_path)
+    by = {s.name: s for s in steps}
+    assert _flag(by["eval/ccvla/wb_base"], "policy.inference_noise_scale") == "1.0"
+    assert _flag(by["eval/ccvla/pb_base"], "policy.inference_noise_scale") == "1.0"  # pb's validated 1
+    assert _flag(by["eval/ccvla/pb_base"], "policy.chunk_smoothing") is None
+    assert not any("--end-on-success" in s.cmd for s in steps)
+    # force_matters resolves the same defaults
+    args = ["--work-dir", str(tmp_path / "fm"), "--families", "ow", "--methods", "ccvla", "--dry-run"]
+    assert fm.main(args) == 0
+
+
 def test_default_plan_is_one_task_ccvla_against_pi0(tmp_path):
     steps, plan, _ = _plan([], tmp_path)
     assert plan.families == ["pb"] and set(plan.methods) == {"pi0", "pi0+vgacc", "ccvla"}

@@ -55,6 +55,21 @@ FAMILIES: dict[str, Family] = {
 }
 METHODS = ("ccvla", "pi0", "pi0_force")
 
+# Chosen per family on the validation seeds 5000–5049, never on the reported ones (README "Results"): the
+# evaluation sampling of the π0-family policies (--policy.inference_noise_scale, --policy.chunk_smoothing) and
+# which families' demonstrations end on success. The CLIs use them unless a flag says otherwise.
+VALIDATED_NOISE_SCALES: dict[str, float] = {"pb": 1.0, "pi": 0.5, "ow": 0.0, "wb": 0.0}
+VALIDATED_SMOOTHING: dict[str, int] = {"pb": 7, "ow": 7, "wb": 7}
+VALIDATED_END_ON_SUCCESS: tuple[str, ...] = ("wb",)
+
+
+def sampling_with_defaults(
+    noise_scales: dict[str, float] | None, smoothing: dict[str, int] | None
+) -> tuple[dict[str, float], dict[str, int]]:
+    """The validated per-family sampling, overridden family by family by what the flags gave."""
+    return {**VALIDATED_NOISE_SCALES, **(noise_scales or {})}, {**VALIDATED_SMOOTHING, **(smoothing or {})}
+
+
 # Planned wall times on two cores, measured on this recipe (s per unit).
 TRAIN_S_PER_STEP = 0.2
 EVAL_S_PER_EPISODE = {"pb": 3.0, "pi": 6.0, "ow": 7.0, "wb": 6.0}
@@ -326,17 +341,19 @@ def add_end_on_success_flag(ap: argparse.ArgumentParser) -> None:
         type=parse_families,
         nargs="?",
         const=tuple(FAMILIES),
-        default=(),
-        help="these families' demonstrations (comma list; bare flag: all) end on the frame the task "
-        "succeeds, where lerobot-eval's env terminates (ccvla-generate-demos --end-on-success); choose it on "
-        "validation seeds",
+        default=VALIDATED_END_ON_SUCCESS,
+        help="these families' demonstrations (comma list; bare flag: all; none: no family) end on the frame "
+        "the task succeeds, where lerobot-eval's env terminates (ccvla-generate-demos --end-on-success); "
+        f"default: {','.join(VALIDATED_END_ON_SUCCESS)}, chosen on validation seeds",
     )
 
 
 def parse_families(text: str) -> tuple[str, ...]:
-    """A comma list of family ids (``pb,wb``) or ``all``."""
+    """A comma list of family ids (``pb,wb``), ``all`` or ``none``."""
     if text.strip() == "all":
         return tuple(FAMILIES)
+    if text.strip() == "none":
+        return ()
     return tuple(csv_choices(tuple(FAMILIES))(text))
 
 
@@ -400,14 +417,18 @@ def main(argv: list[str] | None = None) -> int:
         type=parse_noise_scales,
         default=None,
         help="lerobot-eval start-noise std (--policy.inference_noise_scale): one number or family=number "
-        "pairs, e.g. wb=0,pb=1 (default: the policy's, 1); choose it on validation seeds (--seed 5000)",
+        "pairs, e.g. wb=0,pb=1 (families not given: the validated "
+        + ",".join(f"{k}={v:g}" for k, v in VALIDATED_NOISE_SCALES.items())
+        + "); choose it on validation seeds (--seed 5000)",
     )
     ap.add_argument(
         "--eval-chunk-smoothing",
         type=parse_smoothing,
         default=None,
-        help="lerobot-eval --policy.chunk_smoothing window: one odd number or family=number pairs, e.g. pi=7 "
-        "(default: off); choose it on validation seeds like the noise scale",
+        help="lerobot-eval --policy.chunk_smoothing window: one odd number or family=number pairs, e.g. "
+        "pi=7, 0 = off (families not given: the validated "
+        + ",".join(f"{k}={v}" for k, v in VALIDATED_SMOOTHING.items())
+        + ", others off); choose it on validation seeds like the noise scale",
     )
     ap.add_argument("--dry-run", action="store_true", help="print the plan and exit")
     ap.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
@@ -429,17 +450,11 @@ def main(argv: list[str] | None = None) -> int:
         end_on_success=args.end_on_success,
     )
     work = args.work_dir.resolve()
+    noise_scales, smoothing = sampling_with_defaults(args.eval_noise_scale, args.eval_chunk_smoothing)
     steps = build_plan(
-        work,
-        args.families,
-        args.methods,
-        recipe,
-        args.episodes,
-        args.seed,
-        args.conditions,
-        args.eval_noise_scale,
-        args.eval_chunk_smoothing,
-    )
+        work, args.families, args.methods, recipe, args.episodes, args.seed, args.conditions, noise_scales,
+        smoothing,
+    )  # fmt: skip
     if args.dry_run:
         print(describe(steps))
         return 0

@@ -40,6 +40,7 @@ from lerobot_ccvla_sim.experiments.force_matters import (
     parse_noise_scales,
     parse_smoothing,
     pretrained,
+    sampling_with_defaults,
     schedule_args,
     train_step,
 )
@@ -306,8 +307,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--stage2-steps", type=int, default=None, help=f"stage II steps (default {d.stage2_steps})"
     )
     add_end_on_success_flag(ap)
-    ap.add_argument("--eval-noise-scale", type=parse_noise_scales, default=None, help="as force_matters'")
-    ap.add_argument("--eval-chunk-smoothing", type=parse_smoothing, default=None, help="as force_matters'")
+    validated = "as force_matters' (validated per-family defaults)"
+    ap.add_argument("--eval-noise-scale", type=parse_noise_scales, default=None, help=validated)
+    ap.add_argument("--eval-chunk-smoothing", type=parse_smoothing, default=None, help=validated)
     ap.add_argument(
         "--jobs",
         type=int,
@@ -345,8 +347,9 @@ def resolve(args: argparse.Namespace) -> tuple[Plan, Recipe]:
         seed=args.seed,
         demos={k: QUICK["demos"] if quick else FAMILIES[k].demos for k in families},
         episode_length=QUICK["episode_length"] if quick else None,
-        noise_scales=args.eval_noise_scale,
-        smoothing=args.eval_chunk_smoothing,
+    )
+    plan.noise_scales, plan.smoothing = sampling_with_defaults(
+        args.eval_noise_scale, args.eval_chunk_smoothing
     )
     return plan, r
 
