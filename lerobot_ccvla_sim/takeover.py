@@ -160,13 +160,14 @@ class PolicyDriver:
         n_exec = self.runner.n_action_steps
         chunk: np.ndarray | None = None
         k = 0
+        wanted = self.runner.frame_spec()  # the checkpoint's input keys, fixed for the run
         for tick in range(until_tick):
             obs = robot.get_observation()
             if float(np.linalg.norm(robot.session.current_wrench()[:3])) >= self.cfg.force_n:
                 return tick, "force"
             if chunk is None or k >= n_exec:
                 frame = build_dataset_frame(features, obs_processor(obs), prefix=OBS_STR)
-                frame = {key: v for key, v in frame.items() if key in self.runner.frame_spec()}
+                frame = {key: v for key, v in frame.items() if key in wanted}
                 chunk, k = self.runner.infer(frame, task), 0
             robot.send_action(dict(zip(schema.ACTION_NAMES, chunk[k].tolist(), strict=True)))
             k += 1

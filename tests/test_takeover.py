@@ -124,6 +124,11 @@ def test_a_fresh_expert_takes_over_mid_episode_and_finishes_the_task(sessions, t
             assert a[9] >= min(fz_before, 40.0) - 5.0
         if entry == "release":
             assert a[9] == 0.0
+        if entry == "wipe":  # strokes on at once: 0.5 s on, the target has moved (a 0.8 s pause: 0 mm)
+            probe = _expert(task)
+            probe.reset(s, np.random.default_rng(100 + seed))
+            targets = [probe.act(s)[:2] for _ in range(6)]  # the plan's next 0.6 s (the arm is not moved)
+            assert np.linalg.norm(targets[5] - targets[0]) >= 0.004
         s.apply_action(a)
         m = _finish(s, second)
         assert m["success"] == 1.0 and m["protective_stop"] == 0.0, (seed, m)

@@ -10,9 +10,10 @@ Taking over mid-episode (:attr:`WipeExpert.takes_over`, for :mod:`lerobot_ccvla_
 starts from the arm's present state. At an episode's start that is the approach above. Otherwise: the board
 already clear (the task's success rule) → ``lift`` (let go of the force, lift 5 cm); the pad loaded on the
 board (measured fz ≥ ``TAKEOVER_CONTACT_N`` with the TCP over the stroke lane's x span, within
-``TAKEOVER_LANE_Y`` of it in y) → ``wipe``: settle at the demonstrated force where the pad is (the
-feed-forward resumes from the measured fz), then the full ``N_STROKES`` strokes starting toward the farther
-end; over the lane, below the approach height → ``descend`` from there. :attr:`WipeExpert.entry` names which.
+``TAKEOVER_LANE_Y`` of it in y) → ``wipe``: the full ``N_STROKES`` strokes at once, starting toward the
+farther end, the feed-forward ramping from the measured fz to the demonstrated force during the first (no
+pause in place: it would label a stalled policy's states "keep pressing here"); over the lane, below the
+approach height → ``descend`` from there. :attr:`WipeExpert.entry` names which.
 """
 
 from __future__ import annotations
@@ -64,11 +65,12 @@ class WipeExpert(WaypointExpert):
             self.entry, wps = "lift", []
             last = pos
         else:
-            if over and fz >= TAKEOVER_CONTACT_N:  # loaded on the board: settle here, then wipe
+            if over and fz >= TAKEOVER_CONTACT_N:  # loaded on the board: wipe on from here at once
                 self.entry, x_start = "wipe", float(pos[0])
-                # the feed-forward ramps from the present force, not from zero
+                # the feed-forward ramps from the present force, not from zero, during the first stroke: a
+                # pause here would label the very states a stalled policy is in with "press in place"
                 self._start.wrench = np.array([0.0, 0.0, fz, 0.0, 0.0, 0.0])
-                wps = [Waypoint(0.4, np.array([x_start, y, z_contact]), quat, grip, f_press)]
+                wps = []
             elif over and pos[2] < z_contact + APPROACH_HEIGHT:  # above the board: down from here
                 self.entry, x_start = "descend", float(pos[0])
                 wps = [Waypoint(1.0, np.array([x_start, y, z_contact + 0.004]), quat, grip, zero)]
@@ -80,7 +82,8 @@ class WipeExpert(WaypointExpert):
                     Waypoint(1.0, np.array([x0, y, z_contact + 0.004]), quat, grip, zero),
                     Waypoint(0.8, np.array([x0, y, z_contact]), quat, grip, f_press),
                 ]
-            wps.append(Waypoint(0.4, np.array([x_start, y, z_contact]), quat, grip, f_press))
+            if self.entry != "wipe":  # settle before the first stroke (not on a takeover that is pressing)
+                wps.append(Waypoint(0.4, np.array([x_start, y, z_contact]), quat, grip, f_press))
             first = 1 if abs(x1 - x_start) >= abs(x_start - x0) else 0  # stroke toward the farther end first
             x_from = x_start
             for k in range(N_STROKES):
