@@ -260,3 +260,43 @@ def test_a_pose_target_driven_into_a_stiff_board_without_a_demand_does_not_trip_
     )
     assert not out.protective_stop
     assert rows[:, 1].max() < 50.0 and rows[-1, 1] < 10.0
+
+
+def test_sliding_contact_bounds_speed_and_acceleration_across_the_demand_only_while_pressing():
+    """Pressing 40 N on a board, a new chunk jumps the target 3 cm along the surface. Pressing, the reference
+    slides there at ≤ slide_speed with ≤ slide_accel; without the bound it reaches ≈ 0.2 m/s within 50 ms.
+    Off the board (no contact) the same jump runs at full speed: the bound is for a loaded contact only."""
+    cfg = VGACCConfig()
+    press = _approach_and_press(-0.002, 40.0)
+    hold = press[-1].copy()
+    jump = np.tile(hold, (10, 1))
+    jump[:, 0] += 0.03  # 3 cm along x, reached by the chunk's first action (0.1 s)
+
+    def ref_x_speed(cfg, surface):
+        c = VGACC(cfg)
+        c.reset(0.0, P0, Q0, 0.05)
+        c.set_chunk(press, 0.0, 0.1)
+        z, xs, forces = float(P0[2]), [], []
+        for k in range(int(3.5 / cfg.dt)):
+            t = k * cfg.dt
+            if k == int(2.5 / cfg.dt):
+                c.set_chunk(jump, t, 0.1)
+            f = 5e4 * max(0.0, surface - z)
+            out = c.step(t, np.array([0.0, 0.0, f, 0.0, 0.0, 0.0]))
+            z = float(out.pos[2])
+            xs.append(float(out.pos[0]))
+            forces.append(f)
+        v = np.diff(xs) / cfg.dt
+        return v[int(2.5 / cfg.dt) :], np.array(forces), out
+
+    v, f, out = ref_x_speed(cfg, 0.0)
+    assert f[int(2.4 / cfg.dt)] > 30.0 and not out.protective_stop  # loaded when the jump comes
+    assert v.max() <= cfg.slide_speed + 1e-9 and v.max() > 0.5 * cfg.slide_speed
+    assert np.diff(v).max() <= cfg.slide_accel * cfg.dt + 1e-9  # speeding up (braking is free)
+    assert abs(out.pos[0] - (P0[0] + 0.03)) < 2e-3  # it gets there (within the soft axis's settling)
+    free, _, _ = ref_x_speed(VGACCConfig(slide_speed=None), 0.0)
+    assert free[: int(0.05 / cfg.dt)].max() > cfg.slide_speed  # at a_max; bounded: 0.025 m/s by then
+    off_board, f_off, _ = ref_x_speed(cfg, -0.5)  # the board far below: no contact, no bound
+    assert not f_off.any() and off_board[: int(0.05 / cfg.dt)].max() > cfg.slide_speed
+    with pytest.raises(ValueError, match="slide_accel"):
+        VGACCConfig(slide_accel=0.0)

@@ -7,7 +7,9 @@ protective stop, plus a cheap NaN/Inf check.
   integral of the output twist. *Braking is never limited*: the acceleration bound applies only to the part
   of a velocity change that is not a pure reduction of the current velocity. Limiting deceleration would
   make the reference overshoot into a surface it has just hit (2 m/s² needs 4 mm to stop from 0.13 m/s,
-  i.e. hundreds of newtons against a 1e5 N/m contact).
+  i.e. hundreds of newtons against a 1e5 N/m contact). Two optional bounds act on top: a speed cap along one
+  direction (``cap``, VG-ACC's guarded approach) and a speed / acceleration bound across one direction
+  (``slide``, VG-ACC's sliding contact).
 * :class:`FeedForwardRamp` slews the desired wrench F_d: a rise of |F_d| on an axis is limited to
   ``max(|F_d,cmd|, f_ref) / ramp_s`` per second, so F_d reaches any commanded value at most ``ramp_s`` after
   reset or after a chunk raises it sharply (0 → 40 N takes exactly 0.5 s at the default 0.5 s). A fall
@@ -103,6 +105,8 @@ class ReferenceLimiter:
         self.vel = (0.0, 0.0, 0.0)
         self.omega = (0.0, 0.0, 0.0)
         self.cap: tuple[float, float, float, float] | None = None  # (unit u, v_u max): speed cap along u
+        # (unit n, v max, Δv max per step): speed / acceleration bound across n (VG-ACC's sliding contact)
+        self.slide: tuple[float, float, float, float, float] | None = None
 
     def halt(self) -> None:
         """Zero the remembered velocities (the reference is being held)."""
@@ -123,6 +127,16 @@ class ReferenceLimiter:
             over = vx * c0 + vy * c1 + vz * c2 - vu
             if over > 0.0:
                 vx, vy, vz = vx - over * c0, vy - over * c1, vz - over * c2
+                px, py, pz = x0 + vx * dt, y0 + vy * dt, z0 + vz * dt
+                capped = True
+        if self.slide is not None:  # sliding contact: bound the part of v across n (braking is free)
+            n0, n1, n2, vs, dvs = self.slide
+            vn = vx * n0 + vy * n1 + vz * n2
+            ux, uy, uz = self.vel
+            un = ux * n0 + uy * n1 + uz * n2
+            t = [vx - vn * n0, vy - vn * n1, vz - vn * n2]
+            if _limit_dv((ux - un * n0, uy - un * n1, uz - un * n2), t, dvs, vs):
+                vx, vy, vz = vn * n0 + t[0], vn * n1 + t[1], vn * n2 + t[2]
                 px, py, pz = x0 + vx * dt, y0 + vy * dt, z0 + vz * dt
                 capped = True
         ux, uy, uz = self.vel

@@ -10,7 +10,9 @@ Per :meth:`VGACC.step` (all in the base frame, SI units):
 5. Force tracking along F_d (see below): a bounded integral φ of the force error along n = F_d/|F_d|.
 6. Admittance ``M ẍ + D ẋ + K (x − x_d) = F_ext − F_d + φ n`` with ``D = 2ζ√(K·M)`` → compliant reference.
 7. Velocity / acceleration limits on the reference; toward a demanded contact not yet touched, the speed
-   along −F_d is capped at ``approach_speed`` (guarded approach, :meth:`VGACC._approach_cap`).
+   along −F_d is capped at ``approach_speed`` (guarded approach, :meth:`VGACC._approach_cap`); pressing a
+   touched one, the motion across F_d is bounded by ``slide_speed`` / ``slide_accel`` (sliding contact,
+   :meth:`VGACC._slide_bound`).
 
 Force tracking (``force_tracking``). Without it the static force error at a misplaced contact target is the
 spring's pull-back K·Δx (Δx = pose error along the contact normal): 1 %/mm of the 40 N press at K_min. With
@@ -139,6 +141,10 @@ class VGACCConfig:
     approach_speed: float | None = (
         0.05  # guarded approach: reference speed (m/s) toward a demanded contact not yet touched; None = off
     )
+    slide_speed: float | None = (
+        0.08  # pressing a touched contact: reference speed (m/s) across the force demand; None = off
+    )
+    slide_accel: float = 0.5  # pressing a touched contact: reference acceleration (m/s²) across the demand
     a_max: float = 2.0  # reference acceleration limit (m/s²); braking is never limited
     w_max: float = 1.0  # reference angular speed limit (rad/s)
     alpha_max: float = 10.0  # reference angular acceleration limit (rad/s²)
@@ -233,6 +239,9 @@ class VGACCConfig:
         pos("contact_memory_s")
         if self.approach_speed is not None:
             pos("approach_speed")
+        if self.slide_speed is not None:
+            pos("slide_speed")
+            pos("slide_accel")
         for name in ("d_min", "d_min_rot", "contact_damping_ratio", "contact_force_gate", "lam", "alpha_min",
                      "f_demand_off", "f_contact_off", "t_contact_on",
                      "t_release", "ff_ramp_s", "stop_backoff_m", "ft_gain", "ft_contact_force",
@@ -403,6 +412,7 @@ class VGACC:
         self._ft_leak = math.exp(-cfg.dt / cfg.ft_leak_s)
         self._drag_rate = min(1.0, cfg.dt * cfg.ft_drag_gain)
         self._approach = cfg.approach_speed
+        self._slide = None if cfg.slide_speed is None else (cfg.slide_speed, cfg.slide_accel * cfg.dt)
         self._ready = False
 
     # -- lifecycle ------------------------------------------------------------------------------
@@ -570,6 +580,8 @@ class VGACC:
         lim = self.limiter
         if lim.cap is not None:  # re-armed below on a force-controlled step, lifted otherwise
             lim.cap = None
+        if lim.slide is not None:
+            lim.slide = None
         if self.stop.tripped or (good and self.stop.check(filt)):
             self._protective_backoff(filt)
             fault = self._fault = self.stop.reason
@@ -582,6 +594,8 @@ class VGACC:
             fn = math.sqrt(fd[0] * fd[0] + fd[1] * fd[1] + fd[2] * fd[2])  # |F_d|, shared by the two below
             if self._approach is not None:
                 lim.cap = self._approach_cap(fd, fn, filt)
+            if self._slide is not None:
+                lim.slide = self._slide_bound(fd, fn, filt)
             if self._n % self._every == 0:
                 kt = self.law.update((filt[0] - fd[0], filt[1] - fd[1], filt[2] - fd[2]), (s[8], s[9], s[10]))
                 self._k = (kt[0], kt[1], kt[2], *self._krot)
@@ -759,6 +773,22 @@ class VGACC:
         if n0 * filt[0] + n1 * filt[1] + n2 * filt[2] > self.config.ft_contact_force:
             return None
         return (-n0, -n1, -n2, self._approach)
+
+    def _slide_bound(self, fd, fn: float, filt) -> tuple[float, float, float, float, float] | None:
+        """Sliding contact: while |F_d| ≥ ``f_demand_on`` and the filtered force along n = F_d/|F_d| exceeds
+        ``ft_contact_force`` (pressing a touched surface), the reference's velocity across n is bounded by
+        ``slide_speed`` and its change by ``slide_accel`` (braking free). A chunk that jumps ahead along the
+        surface (a new chunk starting centimetres from where the last one left the tool) otherwise drags the
+        loaded pad to ≈ 0.1 m/s within 40 ms at ``a_max``: the friction (≈ 20 N at 40 N) tilts the pad, its
+        leading edge digs in and the normal force passes the protective stop (a trained WB policy on
+        validation seed 6000: 42 → 75 N in 40 ms). The demonstrations slide at ≤ 6 cm/s and ≤ 0.2 m/s².
+        Returns the limiter's bound (n, speed, Δv per step) or None."""
+        if fn < self.config.f_demand_on:
+            return None
+        n0, n1, n2 = fd[0] / fn, fd[1] / fn, fd[2] / fn
+        if n0 * filt[0] + n1 * filt[1] + n2 * filt[2] <= self.config.ft_contact_force:
+            return None
+        return (n0, n1, n2, *self._slide)
 
     def _protective_backoff(self, filt) -> None:
         """Latched stop: F_d = 0, back the reference off along the contact normal, then hold.
