@@ -781,7 +781,7 @@ class VGACC:
         surface (a new chunk starting centimetres from where the last one left the tool) otherwise drags the
         loaded pad to ≈ 0.1 m/s within 40 ms at ``a_max``: the friction (≈ 20 N at 40 N) tilts the pad, its
         leading edge digs in and the normal force passes the protective stop (a trained WB policy on
-        validation seed 6000: 42 → 75 N in 40 ms). The demonstrations slide at ≤ 6 cm/s and ≤ 0.2 m/s².
+        probe seed 6000: 42 → 75 N in 40 ms). The demonstrations slide at ≤ 6 cm/s and ≤ 0.2 m/s².
         Returns the limiter's bound (n, speed, Δv per step) or None."""
         if fn < self.config.f_demand_on:
             return None
