@@ -39,6 +39,22 @@ def test_runner_skips_finished_steps_and_restarts_failed_ones_cleanly(tmp_path):
     assert json.loads((b / DONE_MARKER).read_text())["cmd"] == steps[1].cmd
 
 
+def test_a_step_finished_by_another_command_is_stale_and_runs_again(tmp_path):
+    """The same cell evaluated on other seeds must not pass the old cell's result off as its own."""
+    from lerobot_ccvla_sim.experiments.pipeline import describe
+
+    a = tmp_path / "a"
+    first = Step("a", [*_writer(a, "seed 5000"), "--seed=5000"], a, 1.0)
+    run_steps([first], tmp_path / "logs", progress=False)
+    again = Step("a", [*_writer(a, "seed 5000"), "--seed=5000"], a, 1.0)
+    moved = Step("a", ["/other/venv/python", *again.cmd[1:]], a, 1.0)
+    assert again.is_done() and moved.is_done()  # the same command (the executable's path aside): skipped
+    other = Step("a", [*_writer(a, "seed 1000"), "--seed=1000"], a, 1.0)
+    assert not other.is_done() and other.stale() and " stale " in describe([other])
+    assert list(run_steps([other], tmp_path / "logs", progress=False)) == ["a"]
+    assert (a / "result.txt").read_text() == "seed 1000" and other.is_done()
+
+
 def _timed(out: Path, reads: Path | None = None, sleep: float = 0.0) -> list[str]:
     """A step that (after ``sleep`` s) copies ``reads``/result.txt into ``out``, logging its start and end."""
     code = "import pathlib, time, json; t0 = time.time(); "

@@ -7,7 +7,8 @@ A plan is a list of :class:`Step`: a command and the directory it fills. The run
   a step depends on every earlier step whose directory appears in its command). Only for plans of tiny steps
   whose time is process start-up (``reproduce --quick``): full-size trainings must stay serial;
 * marks a finished step with ``<out_dir>/.ccvla_step_done.json`` (wall and CPU time, command), skips it next
-  time;
+  time if its command is the same (a changed command, e.g. other evaluation seeds, makes it *stale*: it runs
+  again);
 * restarts an unfinished step cleanly: its directory is removed before it runs again, so an interrupted
   ``lerobot-train`` or ``lerobot-eval`` never leaves half a result behind that a later step could read;
 * writes each step's stdout and stderr to ``<log_dir>/<name>.log`` and shows a progress bar over the steps;
@@ -59,7 +60,22 @@ class Step:
         return Path(self.out_dir) / DONE_MARKER
 
     def is_done(self) -> bool:
-        return self.marker.exists()
+        """Finished, by this very command: a marker left by another command (the same cell evaluated on other
+        seeds, a training with other flags) makes the step stale, and it runs again from a clean directory
+        rather than passing its old result off as this one. The executable's path is not compared."""
+        return self.marker.exists() and not self.stale()
+
+    def stale(self) -> bool:
+        """A done marker exists but records another command than this step's."""
+        if not self.marker.exists():
+            return False
+        try:
+            recorded = json.loads(self.marker.read_text()).get("cmd")
+        except (OSError, ValueError):
+            return True
+        return not isinstance(recorded, list) or [str(a) for a in recorded[1:]] != [
+            str(a) for a in self.cmd[1:]
+        ]
 
 
 def children_cpu_s() -> float:
@@ -94,7 +110,8 @@ def describe(steps: list[Step]) -> str:
     for s in steps:
         done = s.is_done()
         left += 0.0 if done else s.estimate_s
-        rows.append(f"{s.name:<44} {'done' if done else 'todo':<6} {_fmt_s(s.estimate_s):>10}")
+        status = "done" if done else "stale" if s.stale() else "todo"
+        rows.append(f"{s.name:<44} {status:<6} {_fmt_s(s.estimate_s):>10}")
     rows.append(f"{'left to run':<51} {_fmt_s(left):>10}")
     return "\n".join(rows)
 
