@@ -104,5 +104,6 @@ def test_force_matters_dry_run_prints_the_plan(capsys, tmp_path):
 
     assert force_matters.main(["--work-dir", str(tmp_path), "--families", "pb", "--dry-run"]) == 0
     out = capsys.readouterr().out
-    assert "demos/pb" in out and "train/pb/ccvla_stage2" in out and "eval/pi0/pb_ood" in out
+    assert "demos/pb" in out and "train/pb/ccvla_stage2" in out
+    assert "eval/pi0-noise1-smooth7/pb_ood" in out  # the validated PB sampling is the default
     assert "left to run" in out
