@@ -591,7 +591,7 @@ class VGACC:
             adm._track(xd, vd, qd, wd)
         else:
             fd = self.ramp.step(s[8:14])
-            fn = math.sqrt(fd[0] * fd[0] + fd[1] * fd[1] + fd[2] * fd[2])  # |F_d|, shared by the two below
+            fn = math.sqrt(fd[0] * fd[0] + fd[1] * fd[1] + fd[2] * fd[2])  # |F_d|, shared below
             if self._approach is not None:
                 lim.cap = self._approach_cap(fd, fn, filt)
             if self._slide is not None:
