@@ -10,9 +10,9 @@ Per :meth:`VGACC.step` (all in the base frame, SI units):
 5. Force tracking along F_d (see below): a bounded integral φ of the force error along n = F_d/|F_d|.
 6. Admittance ``M ẍ + D ẋ + K (x − x_d) = F_ext − F_d + φ n`` with ``D = 2ζ√(K·M)`` → compliant reference.
 7. Velocity / acceleration limits on the reference; toward a demanded contact not yet touched, the speed
-   along −F_d is capped at ``approach_speed`` (guarded approach, :meth:`VGACC._approach_cap`); pressing a
+   along −F_d is capped at ``approach_speed`` (guarded approach, :meth:`VGACC._contact_guards`); pressing a
    touched one, the motion across F_d is bounded by ``slide_speed`` / ``slide_accel`` (sliding contact,
-   :meth:`VGACC._slide_bound`).
+   :meth:`VGACC._contact_guards`).
 
 Force tracking (``force_tracking``). Without it the static force error at a misplaced contact target is the
 spring's pull-back K·Δx (Δx = pose error along the contact normal): 1 %/mm of the 40 N press at K_min. With
@@ -592,10 +592,8 @@ class VGACC:
         else:
             fd = self.ramp.step(s[8:14])
             fn = math.sqrt(fd[0] * fd[0] + fd[1] * fd[1] + fd[2] * fd[2])  # |F_d|, shared below
-            if self._approach is not None:
-                lim.cap = self._approach_cap(fd, fn, filt)
-            if self._slide is not None:
-                lim.slide = self._slide_bound(fd, fn, filt)
+            if fn >= self.config.f_demand_on and (self._approach is not None or self._slide is not None):
+                self._contact_guards(fd, fn, filt, lim)
             if self._n % self._every == 0:
                 kt = self.law.update((filt[0] - fd[0], filt[1] - fd[1], filt[2] - fd[2]), (s[8], s[9], s[10]))
                 self._k = (kt[0], kt[1], kt[2], *self._krot)
@@ -759,36 +757,30 @@ class VGACC:
         self._psi = (p0, p1, p2)
         return (phi * n0 + p0, phi * n1 + p1, phi * n2 + p2)
 
-    def _approach_cap(self, fd, fn: float, filt) -> tuple[float, float, float, float] | None:
-        """Guarded approach: while |F_d| ≥ ``f_demand_on`` and the filtered force along n = F_d/|F_d| is
-        still ≤ ``ft_contact_force`` (no contact yet, or lifted off), the reference may move toward the
-        surface, along −n, at most at ``approach_speed``. Without it a demand sent before contact (a policy's
-        feed-forward 6 mm above a board, or a board lower than the pose expects) drives the reference
-        K⁻¹|F_d| past the target at up to ``v_max``, and the impact (≈ v·√(K_e·M) on top of F_d: 0.25 m/s
-        into 3e4 N/m is ≈ 100 N) trips the protective stop. ``fn`` = |F_d| (N). Returns the limiter's cap
-        (−n, speed) or None."""
-        if fn < self.config.f_demand_on:
-            return None
+    def _contact_guards(self, fd, fn: float, filt, lim) -> None:
+        """Arm the reference limiter for a force-demanded step (``fn`` = |F_d| ≥ ``f_demand_on``, N), by
+        whether the filtered force along n = F_d/|F_d| exceeds ``ft_contact_force``:
+
+        * not yet touching (or lifted off): the *guarded approach*, ``lim.cap`` = (−n, ``approach_speed``):
+          the reference may move toward the surface at most at that speed. Without it a demand sent before
+          contact (a policy's feed-forward 6 mm above a board, or a board lower than the pose expects) drives
+          the reference K⁻¹|F_d| past the target at up to ``v_max``, and the impact (≈ v·√(K_e·M) on top of
+          F_d: 0.25 m/s into 3e4 N/m is ≈ 100 N) trips the protective stop.
+        * pressing a touched surface: the *sliding-contact bound*, ``lim.slide`` = (n, ``slide_speed``,
+          ``slide_accel``·dt): the reference's velocity across n is bounded and its change too (braking
+          free). A chunk that jumps ahead along the surface (a new chunk starting centimetres from where the
+          last one left the tool) otherwise drags the loaded pad to ≈ 0.1 m/s within 40 ms at ``a_max``: the
+          friction (≈ 20 N at 40 N) tilts the pad, its leading edge digs in and the normal force passes the
+          protective stop (a trained WB policy on probe seed 6000: 42 → 75 N in 40 ms). The demonstrations
+          slide at ≤ 6 cm/s and ≤ 0.2 m/s².
+
+        Either guard is skipped when its config field is None."""
         n0, n1, n2 = fd[0] / fn, fd[1] / fn, fd[2] / fn
         if n0 * filt[0] + n1 * filt[1] + n2 * filt[2] > self.config.ft_contact_force:
-            return None
-        return (-n0, -n1, -n2, self._approach)
-
-    def _slide_bound(self, fd, fn: float, filt) -> tuple[float, float, float, float, float] | None:
-        """Sliding contact: while |F_d| ≥ ``f_demand_on`` and the filtered force along n = F_d/|F_d| exceeds
-        ``ft_contact_force`` (pressing a touched surface), the reference's velocity across n is bounded by
-        ``slide_speed`` and its change by ``slide_accel`` (braking free). A chunk that jumps ahead along the
-        surface (a new chunk starting centimetres from where the last one left the tool) otherwise drags the
-        loaded pad to ≈ 0.1 m/s within 40 ms at ``a_max``: the friction (≈ 20 N at 40 N) tilts the pad, its
-        leading edge digs in and the normal force passes the protective stop (a trained WB policy on
-        probe seed 6000: 42 → 75 N in 40 ms). The demonstrations slide at ≤ 6 cm/s and ≤ 0.2 m/s².
-        Returns the limiter's bound (n, speed, Δv per step) or None."""
-        if fn < self.config.f_demand_on:
-            return None
-        n0, n1, n2 = fd[0] / fn, fd[1] / fn, fd[2] / fn
-        if n0 * filt[0] + n1 * filt[1] + n2 * filt[2] <= self.config.ft_contact_force:
-            return None
-        return (n0, n1, n2, *self._slide)
+            if self._slide is not None:
+                lim.slide = (n0, n1, n2, *self._slide)
+        elif self._approach is not None:
+            lim.cap = (-n0, -n1, -n2, self._approach)
 
     def _protective_backoff(self, filt) -> None:
         """Latched stop: F_d = 0, back the reference off along the contact normal, then hold.
