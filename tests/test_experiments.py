@@ -292,6 +292,29 @@ def test_force_matters_eval_chunk_smoothing_names_its_cells_and_passes_the_flag(
             force_matters.parse_smoothing(bad)
 
 
+def test_force_matters_eval_n_action_steps_names_its_cells_and_passes_the_flag(tmp_path, capsys):
+    r = force_matters.Recipe(stage1_steps=300, stage2_steps=100)
+    replan = force_matters.parse_n_action_steps("pb=1")
+    steps = force_matters.build_plan(
+        tmp_path, ["pb", "wb"], ["ccvla"], r, 50, 1000, None, {"pb": 0.0}, {}, replan
+    )
+    evals = {s.name: s for s in steps if s.name.startswith("eval/")}
+    assert set(evals) == {"eval/ccvla-noise0-replan1/pb_base", "eval/ccvla-noise0-replan1/pb_ood",
+                          "eval/ccvla/wb_base", "eval/ccvla/wb_ood"}  # fmt: skip
+    assert "--policy.n_action_steps=1" in evals["eval/ccvla-noise0-replan1/pb_ood"].cmd
+    assert not any("n_action_steps" in a for a in evals["eval/ccvla/wb_base"].cmd)
+    assert results.base_method("ccvla-noise0-replan1") == "ccvla"
+    assert results.base_method("pi05-replan2") == "pi05"
+    assert force_matters.parse_n_action_steps("2") == dict.fromkeys(force_matters.FAMILIES, 2)
+    for bad in ("pb=0", "pb=1.5", "xx=1"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            force_matters.parse_n_action_steps(bad)
+    # more actions per inference than the chunk holds is refused before anything runs
+    with pytest.raises(SystemExit):
+        force_matters.main(["--work-dir", str(tmp_path), "--eval-n-action-steps", "pb=30", "--dry-run"])
+    assert "exceeds the chunk (20 actions)" in capsys.readouterr().err
+
+
 def test_result_table_merges_work_dirs_and_per_family_sampling(tmp_path, capsys):
     pb, pi = tmp_path / "pb", tmp_path / "pi"
     _cell_dir(pb, "ccvla-noise1-smooth7", "pb_base", [{"seed": s, "success": 1.0} for s in (1, 2)], pc=100.0)

@@ -61,13 +61,22 @@ METHODS = ("ccvla", "pi0", "pi0_force")
 VALIDATED_NOISE_SCALES: dict[str, float] = {"pb": 1.0, "pi": 0.5, "ow": 0.0, "wb": 0.0}
 VALIDATED_SMOOTHING: dict[str, int] = {"pb": 7, "ow": 7, "wb": 7}
 VALIDATED_END_ON_SUCCESS: tuple[str, ...] = ("wb",)
+# --policy.n_action_steps at evaluation (actions run per inference; not in it: the recipe's, set in training)
+VALIDATED_N_ACTION_STEPS: dict[str, int] = {}
 
 
 def sampling_with_defaults(
-    noise_scales: dict[str, float] | None, smoothing: dict[str, int] | None
-) -> tuple[dict[str, float], dict[str, int]]:
-    """The validated per-family sampling, overridden family by family by what the flags gave."""
-    return {**VALIDATED_NOISE_SCALES, **(noise_scales or {})}, {**VALIDATED_SMOOTHING, **(smoothing or {})}
+    noise_scales: dict[str, float] | None,
+    smoothing: dict[str, int] | None,
+    n_action_steps: dict[str, int] | None = None,
+) -> tuple[dict[str, float], dict[str, int], dict[str, int]]:
+    """The validated per-family sampling (start-noise std, chunk smoothing, actions per inference),
+    overridden family by family by what the flags gave."""
+    return (
+        {**VALIDATED_NOISE_SCALES, **(noise_scales or {})},
+        {**VALIDATED_SMOOTHING, **(smoothing or {})},
+        {**VALIDATED_N_ACTION_STEPS, **(n_action_steps or {})},
+    )
 
 
 # Planned wall times on two cores, measured on this recipe (s per unit).
@@ -204,11 +213,13 @@ def eval_step(
     controller_mode: str | None = None,
     trace: bool = False,
     episode_length: int | None = None,
+    n_action_steps: int | None = None,
 ) -> Step:
     """``lerobot-eval`` of one cell. ``noise_scale`` (None: the policy's own, π0's std 1) is passed as
     ``--policy.inference_noise_scale`` and names the cell ``<method>-noise<scale>``, ``smoothing`` (None or 0:
     off) as ``--policy.chunk_smoothing`` with ``-smooth<window>`` in the name, so cells evaluated with
-    different sampling settings never overwrite each other and appear as separate rows of the table.
+    different sampling settings never overwrite each other and appear as separate rows of the table;
+    ``n_action_steps`` (None: the checkpoint's) as ``--policy.n_action_steps`` with ``-replan<n>``.
 
     ``label`` names the cell instead; ``controller_mode`` is ``--env.controller_mode`` (None: VG-ACC's
     variable mode); ``trace`` also writes the episodes' force profiles (``--env.trace_path``, next to the
@@ -216,9 +227,11 @@ def eval_step(
     if label is None:
         label = method if noise_scale is None else f"{method}-noise{noise_scale:g}"
         label += f"-smooth{smoothing}" if smoothing else ""
+        label += f"-replan{n_action_steps}" if n_action_steps else ""
     out = work / "eval" / label / condition
     noise = [] if noise_scale is None else [f"--policy.inference_noise_scale={noise_scale}"]
     noise += [f"--policy.chunk_smoothing={smoothing}"] if smoothing else []
+    noise += [f"--policy.n_action_steps={n_action_steps}"] if n_action_steps else []
     env = [f"--env.controller_mode={controller_mode}"] if controller_mode else []
     env += [f"--env.trace_path={out / 'trace.jsonl'}"] if trace else []
     env += [f"--env.episode_length={episode_length}"] if episode_length else []
@@ -259,11 +272,14 @@ def build_plan(
     conditions: list[str] | None = None,
     noise_scales: dict[str, float] | None = None,
     smoothing: dict[str, int] | None = None,
+    n_action_steps: dict[str, int] | None = None,
 ) -> list[Step]:
     """Every step of the experiment, in the order it runs (each family: demos, trainings, evaluations).
     ``noise_scales``: family id → evaluation start-noise scale (families not in it: the policy's own);
-    ``smoothing``: family id → ``--policy.chunk_smoothing`` window of its evaluations (not in it: off)."""
-    noise_scales, smoothing = noise_scales or {}, smoothing or {}
+    ``smoothing``: family id → ``--policy.chunk_smoothing`` window of its evaluations (not in it: off);
+    ``n_action_steps``: family id → ``--policy.n_action_steps`` of its evaluations (not in it: the
+    recipe's)."""
+    noise_scales, smoothing, n_action_steps = noise_scales or {}, smoothing or {}, n_action_steps or {}
     steps: list[Step] = []
     budget = r.stage1_steps + r.stage2_steps
     for fam_id in families:
@@ -295,6 +311,7 @@ def build_plan(
                             r,
                             noise_scales.get(fam_id),
                             smoothing.get(fam_id) or None,
+                            n_action_steps=n_action_steps.get(fam_id),
                         )
                     )
     return steps
@@ -307,6 +324,29 @@ def parse_smoothing(text: str) -> dict[str, int]:
     if bad:
         raise argparse.ArgumentTypeError(f"{text!r}: windows must be 0 (off) or odd integers >= 3, got {bad}")
     return {k: int(v) for k, v in out.items()}
+
+
+def parse_n_action_steps(text: str) -> dict[str, int]:
+    """``--eval-n-action-steps``: one count for all families (``1``) or family=count pairs (``pb=1,pi=2``)."""
+    out = parse_noise_scales(text)
+    bad = {k: v for k, v in out.items() if not (v == int(v) and v >= 1)}
+    if bad:
+        raise argparse.ArgumentTypeError(f"{text!r}: actions per inference must be integers >= 1, got {bad}")
+    return {k: int(v) for k, v in out.items()}
+
+
+def add_n_action_steps_flag(ap: argparse.ArgumentParser) -> None:
+    """``--eval-n-action-steps`` (family → ``--policy.n_action_steps`` of its evaluations), shared with
+    ``reproduce``."""
+    validated = ",".join(f"{k}={v}" for k, v in VALIDATED_N_ACTION_STEPS.items()) or "none"
+    ap.add_argument(
+        "--eval-n-action-steps",
+        type=parse_n_action_steps,
+        default=None,
+        help="lerobot-eval --policy.n_action_steps (actions run per inference, <= the chunk): one count or "
+        f"family=count pairs (families not given: the validated {validated}, others the recipe's); choose "
+        "it on validation seeds like the noise scale",
+    )
 
 
 def parse_noise_scales(text: str) -> dict[str, float]:
@@ -430,6 +470,7 @@ def main(argv: list[str] | None = None) -> int:
         + ",".join(f"{k}={v}" for k, v in VALIDATED_SMOOTHING.items())
         + ", others off); choose it on validation seeds like the noise scale",
     )
+    add_n_action_steps_flag(ap)
     ap.add_argument("--dry-run", action="store_true", help="print the plan and exit")
     ap.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     args = ap.parse_args(argv)
@@ -450,10 +491,15 @@ def main(argv: list[str] | None = None) -> int:
         end_on_success=args.end_on_success,
     )
     work = args.work_dir.resolve()
-    noise_scales, smoothing = sampling_with_defaults(args.eval_noise_scale, args.eval_chunk_smoothing)
+    noise_scales, smoothing, n_action_steps = sampling_with_defaults(
+        args.eval_noise_scale, args.eval_chunk_smoothing, args.eval_n_action_steps
+    )
+    too_long = {k: v for k, v in n_action_steps.items() if v > recipe.chunk_size}
+    if too_long:
+        ap.error(f"--eval-n-action-steps {too_long} exceeds the chunk ({recipe.chunk_size} actions)")
     steps = build_plan(
         work, args.families, args.methods, recipe, args.episodes, args.seed, args.conditions, noise_scales,
-        smoothing,
+        smoothing, n_action_steps,
     )  # fmt: skip
     if args.dry_run:
         print(describe(steps))

@@ -34,6 +34,7 @@ from lerobot_ccvla_sim.experiments.force_matters import (
     FAMILIES,
     Recipe,
     add_end_on_success_flag,
+    add_n_action_steps_flag,
     csv_choices,
     demo_step,
     eval_step,
@@ -203,6 +204,7 @@ class Plan:
     episode_length: int | None = None  # --env.episode_length (None: the task's)
     noise_scales: dict[str, float] | None = None  # family → --policy.inference_noise_scale (π0 family)
     smoothing: dict[str, int] | None = None  # family → --policy.chunk_smoothing (π0 family)
+    n_action_steps: dict[str, int] | None = None  # family → --policy.n_action_steps at evaluation (π0 family)
 
 
 def _trainings(work: Path, fam_id: str, name: str, r: Recipe) -> tuple[list[Step], Path]:
@@ -263,6 +265,7 @@ def build_plan(work: Path, plan: Plan, r: Recipe) -> list[Step]:
                     controller_mode=controller,
                     trace=condition.startswith("wb_"),
                     episode_length=plan.episode_length,
+                    n_action_steps=(plan.n_action_steps or {}).get(fam_id) if ccvla_type else None,
                 )
             )
     return steps
@@ -310,6 +313,7 @@ def build_parser() -> argparse.ArgumentParser:
     validated = "as force_matters' (validated per-family defaults)"
     ap.add_argument("--eval-noise-scale", type=parse_noise_scales, default=None, help=validated)
     ap.add_argument("--eval-chunk-smoothing", type=parse_smoothing, default=None, help=validated)
+    add_n_action_steps_flag(ap)
     ap.add_argument(
         "--jobs",
         type=int,
@@ -348,8 +352,8 @@ def resolve(args: argparse.Namespace) -> tuple[Plan, Recipe]:
         demos={k: QUICK["demos"] if quick else FAMILIES[k].demos for k in families},
         episode_length=QUICK["episode_length"] if quick else None,
     )
-    plan.noise_scales, plan.smoothing = sampling_with_defaults(
-        args.eval_noise_scale, args.eval_chunk_smoothing
+    plan.noise_scales, plan.smoothing, plan.n_action_steps = sampling_with_defaults(
+        args.eval_noise_scale, args.eval_chunk_smoothing, args.eval_n_action_steps
     )
     return plan, r
 

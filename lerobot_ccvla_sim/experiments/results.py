@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 from collections import Counter
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -149,8 +150,9 @@ def discover(root: Path) -> list[CellResult]:
 
 
 def base_method(label: str) -> str:
-    """``ccvla-noise0.5-smooth7`` → ``ccvla``: the method of a cell label without its sampling suffix."""
-    return label.split("-noise", 1)[0]
+    """``ccvla-noise0.5-smooth7`` → ``ccvla``: the method of a cell label without its sampling suffix
+    (``-noise<std>``, ``-smooth<window>``, ``-replan<n>``)."""
+    return re.split(r"-(?:noise|smooth|replan)\d", label, maxsplit=1)[0]
 
 
 def select(cells: list[CellResult], labels: list[str] | None, merge_sampling: bool) -> list[CellResult]:
