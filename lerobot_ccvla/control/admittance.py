@@ -72,6 +72,7 @@ class Admittance:
         d_min_rot: float = 0.0,
         damping_reference: str = "relative",
         limiter: ReferenceLimiter | None = None,
+        spring_force_max: float | None = None,
     ) -> None:
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ValueError(f"dt must be a positive finite number of seconds, got {dt}")
@@ -91,6 +92,12 @@ class Admittance:
         self.d_min, self.d_min_rot = float(d_min), float(d_min_rot)
         self.relative = damping_reference == "relative"
         self.limiter = limiter
+        if spring_force_max is not None and not (spring_force_max > 0.0 and math.isfinite(spring_force_max)):
+            raise ValueError(
+                f"spring_force_max must be a positive finite force (N) or None, got {spring_force_max}"
+            )
+        # bound (N) on |K ⊙ (x − x_d)|, the translational spring force; None = unbounded
+        self.spring_force_max = spring_force_max
         # 2ζ√M per axis, so that D = c·√K
         self._cm = [2.0 * self.zeta * math.sqrt(m) for m in self.mass] + [
             2.0 * self.zeta_rot * math.sqrt(m) for m in self.inertia
@@ -179,9 +186,10 @@ class Admittance:
             e0, e1, e2 = self.e
             g0, g1, g2 = self.ed
             a0, a1, a2 = self.damp_abs  # D·ė with D = d_rel + d_abs, plus d_abs·ẋ_d: d_abs damps ẋ
-            g0 += dt * (f0 - d0 * g0 - k0 * e0 - a0 * vd[0]) / m0
-            g1 += dt * (f1 - d1 * g1 - k1 * e1 - a1 * vd[1]) / m1
-            g2 += dt * (f2 - d2 * g2 - k2 * e2 - a2 * vd[2]) / m2
+            s0, s1, s2 = self._spring(k0 * e0, k1 * e1, k2 * e2)
+            g0 += dt * (f0 - d0 * g0 - s0 - a0 * vd[0]) / m0
+            g1 += dt * (f1 - d1 * g1 - s1 - a1 * vd[1]) / m1
+            g2 += dt * (f2 - d2 * g2 - s2 - a2 * vd[2]) / m2
             e0, e1, e2 = e0 + dt * g0, e1 + dt * g1, e2 + dt * g2
             self.e = [e0, e1, e2]
             self.ed = [g0, g1, g2]
@@ -218,10 +226,11 @@ class Admittance:
             self.qe = qe
             return
         x0, v0 = self.pos, self.vel
+        s0, s1, s2 = self._spring(k0 * (x0[0] - xd[0]), k1 * (x0[1] - xd[1]), k2 * (x0[2] - xd[2]))
         v = (
-            v0[0] + dt * (f0 - d0 * v0[0] - k0 * (x0[0] - xd[0])) / m0,
-            v0[1] + dt * (f1 - d1 * v0[1] - k1 * (x0[1] - xd[1])) / m1,
-            v0[2] + dt * (f2 - d2 * v0[2] - k2 * (x0[2] - xd[2])) / m2,
+            v0[0] + dt * (f0 - d0 * v0[0] - s0) / m0,
+            v0[1] + dt * (f1 - d1 * v0[1] - s1) / m1,
+            v0[2] + dt * (f2 - d2 * v0[2] - s2) / m2,
         )
         x = (x0[0] + dt * v[0], x0[1] + dt * v[1], x0[2] + dt * v[2])
         q0, w0 = self.quat, self.omega
@@ -234,6 +243,16 @@ class Admittance:
         )
         q = _qmul(*_qexp(we[0] * dt, we[1] * dt, we[2] * dt), *q0)
         self._commit(x, q, xd, vd, qd, wd, v, we, None)
+
+    def _spring(self, s0: float, s1: float, s2: float) -> tuple[float, float, float]:
+        """The translational spring force K ⊙ (x − x_d) (N), scaled down to ``spring_force_max`` if longer."""
+        cap = self.spring_force_max
+        if cap is not None:
+            ss = s0 * s0 + s1 * s1 + s2 * s2
+            if ss > cap * cap:
+                c = cap / math.sqrt(ss)
+                return s0 * c, s1 * c, s2 * c
+        return s0, s1, s2
 
     def _track(self, xd, vd, qd, wd) -> None:
         """Position mode: the reference is the target itself (then the limiter)."""

@@ -154,6 +154,9 @@ class VGACCConfig:
     )
     ff_ramp_torque_ref: float = 1.0  # same for torques (N·m)
     stop_force: float = 75.0  # protective stop: filtered |F| limit (N), latched until reset()
+    spring_force_max: float | None = (
+        40.0  # bound (N) on the admittance's spring force |K(x − x_d)| (pose errors); None = off
+    )
     stop_torque: float | None = None  # optional filtered |τ| limit (N·m)
     stop_backoff_m: float = 0.01  # after a trip, back the reference off along the contact normal by this (m)
     stop_backoff_speed: float = 0.05  # back-off speed (m/s)
@@ -239,6 +242,8 @@ class VGACCConfig:
         pos("contact_memory_s")
         if self.approach_speed is not None:
             pos("approach_speed")
+        if self.spring_force_max is not None:
+            pos("spring_force_max")
         if self.slide_speed is not None:
             pos("slide_speed")
             pos("slide_accel")
@@ -364,6 +369,7 @@ class VGACC:
             d_min_rot=cfg.d_min_rot,
             damping_reference=cfg.damping_reference,
             limiter=self.limiter,
+            spring_force_max=cfg.spring_force_max,
         )
         if cfg.mode == "variable":
             common = dict(
