@@ -304,27 +304,25 @@ def test_sliding_contact_bounds_speed_and_acceleration_across_the_demand_only_wh
 
 def test_the_spring_force_of_a_pose_error_is_bounded_so_a_target_deep_in_a_board_does_not_trip_the_stop():
     """No F_d, the next target jumps from 3 cm above a stiff (1e5 N/m) board to 4 cm inside it: the reference
-    runs into the board at ≈ v_max. Unbounded, the stiff free axis pushes K·Δx on top of the impact and trips
-    the 75 N stop (≈ 114 N); with |K(x − x_d)| ≤ spring_force_max the force settles below that bound, at it
-    under fixed K_max. A smooth free-space descent (7 cm/s) is the same with and without the bound."""
+    runs into the board at ≈ v_max. Unbounded (the default), the stiff free axis pushes K·Δx on top of the
+    impact and trips the 75 N stop (≈ 114 N); with |K(x − x_d)| ≤ spring_force_max = 40 N the force settles
+    below that bound, at it under fixed K_max. A smooth free-space descent (7 cm/s) is the same either way."""
     jump = _approach_and_press(-0.04, 0.0)
     jump[:, 2] = -0.04  # reached by the chunk's first action
-    cfg = VGACCConfig()
+    cfg = VGACCConfig(spring_force_max=40.0)
     rows, out = _moving_surface_run(cfg, [(0.0, jump)], lambda t: 0.0, 2.0, ke=1e5)
     t, f, z, _ = rows.T
     assert not out.protective_stop and f.max() < cfg.stop_force
     assert f[t > 1.0].max() <= cfg.spring_force_max + 0.5
     stiff, out_stiff = _moving_surface_run(
-        VGACCConfig(mode="fixed_high"), [(0.0, jump)], lambda t: 0.0, 2.0, ke=1e5
+        VGACCConfig(mode="fixed_high", spring_force_max=40.0), [(0.0, jump)], lambda t: 0.0, 2.0, ke=1e5
     )
     assert not out_stiff.protective_stop and abs(stiff[-1, 1] - cfg.spring_force_max) < 0.5
-    unbounded, out_off = _moving_surface_run(
-        VGACCConfig(spring_force_max=None), [(0.0, jump)], lambda t: 0.0, 2.0, ke=1e5
-    )
+    unbounded, out_off = _moving_surface_run(VGACCConfig(), [(0.0, jump)], lambda t: 0.0, 2.0, ke=1e5)
     assert out_off.protective_stop and unbounded[:, 1].max() > cfg.stop_force
     smooth = [(0.0, _approach_and_press(-0.04, 0.0))]
     free, _ = _moving_surface_run(cfg, smooth, lambda t: -0.5, 1.5)
-    free_off, _ = _moving_surface_run(VGACCConfig(spring_force_max=None), smooth, lambda t: -0.5, 1.5)
+    free_off, _ = _moving_surface_run(VGACCConfig(), smooth, lambda t: -0.5, 1.5)
     np.testing.assert_allclose(free[:, 2], free_off[:, 2], atol=1e-4)
     with pytest.raises(ValueError, match="spring_force_max"):
         VGACCConfig(spring_force_max=0.0)

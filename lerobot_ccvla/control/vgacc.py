@@ -155,7 +155,7 @@ class VGACCConfig:
     ff_ramp_torque_ref: float = 1.0  # same for torques (N·m)
     stop_force: float = 75.0  # protective stop: filtered |F| limit (N), latched until reset()
     spring_force_max: float | None = (
-        40.0  # bound (N) on the admittance's spring force |K(x − x_d)| (pose errors); None = off
+        None  # bound (N) on the admittance's spring force |K(x − x_d)| (pose errors), e.g. 40; None = off
     )
     stop_torque: float | None = None  # optional filtered |τ| limit (N·m)
     stop_backoff_m: float = 0.01  # after a trip, back the reference off along the contact normal by this (m)
