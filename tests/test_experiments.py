@@ -313,6 +313,11 @@ def test_force_matters_eval_n_action_steps_names_its_cells_and_passes_the_flag(t
     with pytest.raises(SystemExit):
         force_matters.main(["--work-dir", str(tmp_path), "--eval-n-action-steps", "pb=30", "--dry-run"])
     assert "exceeds the chunk (20 actions)" in capsys.readouterr().err
+    from lerobot_ccvla_sim.experiments import reproduce
+
+    with pytest.raises(SystemExit):
+        reproduce.main(["--work-dir", str(tmp_path), "--eval-n-action-steps", "pb=30", "--dry-run"])
+    assert "exceeds the chunk (20 actions)" in capsys.readouterr().err
 
 
 def test_result_table_merges_work_dirs_and_per_family_sampling(tmp_path, capsys):

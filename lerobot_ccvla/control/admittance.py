@@ -186,7 +186,9 @@ class Admittance:
             e0, e1, e2 = self.e
             g0, g1, g2 = self.ed
             a0, a1, a2 = self.damp_abs  # D·ė with D = d_rel + d_abs, plus d_abs·ẋ_d: d_abs damps ẋ
-            s0, s1, s2 = self._spring(k0 * e0, k1 * e1, k2 * e2)
+            s0, s1, s2 = k0 * e0, k1 * e1, k2 * e2
+            if self.spring_force_max is not None:
+                s0, s1, s2 = self._spring(s0, s1, s2)
             g0 += dt * (f0 - d0 * g0 - s0 - a0 * vd[0]) / m0
             g1 += dt * (f1 - d1 * g1 - s1 - a1 * vd[1]) / m1
             g2 += dt * (f2 - d2 * g2 - s2 - a2 * vd[2]) / m2
@@ -226,7 +228,9 @@ class Admittance:
             self.qe = qe
             return
         x0, v0 = self.pos, self.vel
-        s0, s1, s2 = self._spring(k0 * (x0[0] - xd[0]), k1 * (x0[1] - xd[1]), k2 * (x0[2] - xd[2]))
+        s0, s1, s2 = k0 * (x0[0] - xd[0]), k1 * (x0[1] - xd[1]), k2 * (x0[2] - xd[2])
+        if self.spring_force_max is not None:
+            s0, s1, s2 = self._spring(s0, s1, s2)
         v = (
             v0[0] + dt * (f0 - d0 * v0[0] - s0) / m0,
             v0[1] + dt * (f1 - d1 * v0[1] - s1) / m1,
@@ -245,13 +249,13 @@ class Admittance:
         self._commit(x, q, xd, vd, qd, wd, v, we, None)
 
     def _spring(self, s0: float, s1: float, s2: float) -> tuple[float, float, float]:
-        """The translational spring force K ⊙ (x − x_d) (N), scaled down to ``spring_force_max`` if longer."""
+        """The translational spring force K ⊙ (x − x_d) (N), scaled down to ``spring_force_max`` (set) if
+        longer; callers skip it while the bound is off (500 Hz hot path)."""
         cap = self.spring_force_max
-        if cap is not None:
-            ss = s0 * s0 + s1 * s1 + s2 * s2
-            if ss > cap * cap:
-                c = cap / math.sqrt(ss)
-                return s0 * c, s1 * c, s2 * c
+        ss = s0 * s0 + s1 * s1 + s2 * s2
+        if ss > cap * cap:
+            c = cap / math.sqrt(ss)
+            return s0 * c, s1 * c, s2 * c
         return s0, s1, s2
 
     def _track(self, xd, vd, qd, wd) -> None:

@@ -349,6 +349,14 @@ def add_n_action_steps_flag(ap: argparse.ArgumentParser) -> None:
     )
 
 
+def check_n_action_steps(ap: argparse.ArgumentParser, n_action_steps: dict[str, int], r: Recipe) -> None:
+    """Refuse (``ap.error``) evaluation ``n_action_steps`` longer than the recipe's chunk, before anything
+    runs."""
+    too_long = {k: v for k, v in n_action_steps.items() if v > r.chunk_size}
+    if too_long:
+        ap.error(f"--eval-n-action-steps {too_long} exceeds the chunk ({r.chunk_size} actions)")
+
+
 def parse_noise_scales(text: str) -> dict[str, float]:
     """``--eval-noise-scale``: one number for all families (``0``) or family=scale pairs (``wb=0,pb=1``)."""
     items = [v.strip() for v in text.split(",") if v.strip()]
@@ -494,9 +502,7 @@ def main(argv: list[str] | None = None) -> int:
     noise_scales, smoothing, n_action_steps = sampling_with_defaults(
         args.eval_noise_scale, args.eval_chunk_smoothing, args.eval_n_action_steps
     )
-    too_long = {k: v for k, v in n_action_steps.items() if v > recipe.chunk_size}
-    if too_long:
-        ap.error(f"--eval-n-action-steps {too_long} exceeds the chunk ({recipe.chunk_size} actions)")
+    check_n_action_steps(ap, n_action_steps, recipe)
     steps = build_plan(
         work, args.families, args.methods, recipe, args.episodes, args.seed, args.conditions, noise_scales,
         smoothing, n_action_steps,

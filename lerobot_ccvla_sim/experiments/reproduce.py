@@ -35,6 +35,7 @@ from lerobot_ccvla_sim.experiments.force_matters import (
     Recipe,
     add_end_on_success_flag,
     add_n_action_steps_flag,
+    check_n_action_steps,
     csv_choices,
     demo_step,
     eval_step,
@@ -368,6 +369,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.jobs is not None and args.jobs < 1:
         ap.error(f"--jobs {args.jobs} must be >= 1")
     plan, recipe = resolve(args)
+    check_n_action_steps(ap, plan.n_action_steps, recipe)
     work = args.work_dir.resolve()
     steps = build_plan(work, plan, recipe)
     planned = sum(s.estimate_s for s in steps)
