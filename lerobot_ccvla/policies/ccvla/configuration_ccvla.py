@@ -21,6 +21,7 @@ from lerobot.policies.pi0.configuration_pi0 import PI0Config
 from lerobot.utils.constants import OBS_STATE
 
 from lerobot_ccvla import schema
+from lerobot_ccvla.policies.ccvla.chunk_blending import check_chunk_blend
 from lerobot_ccvla.policies.ccvla.chunk_smoothing import check_sampling_flags
 from lerobot_ccvla.policies.ccvla.presets import resolve_preset_inputs
 
@@ -158,6 +159,8 @@ class CCVLAConfig(PI0Config):
     chunk_smoothing: int = 0
     # Inference: chunks sampled per replan; > 1 runs the one most coherent with the previous chunk (1 = off).
     coherent_samples: int = 1
+    # Inference: actions over which a replan's new chunk is cross-faded with the previous plan (0 = off).
+    chunk_blend: int = 0
     # Never push to the Hub unless asked.
     push_to_hub: bool = False  # type: ignore[assignment]
 
@@ -231,6 +234,7 @@ class CCVLAConfig(PI0Config):
         if self.chunk_size < 1:
             raise ValueError(f"chunk_size must be >= 1, got {self.chunk_size}")
         check_sampling_flags(self.inference_noise_scale, self.chunk_smoothing, self.chunk_size)
+        check_chunk_blend(self.chunk_blend, self.chunk_size, self.n_action_steps)
         if self.relative_wrench and not (self.state_includes_wrench or self.uses_fvlmoe):
             raise ValueError(
                 f"relative_wrench needs a variant that sees the current wrench; {self.variant!r} does not "

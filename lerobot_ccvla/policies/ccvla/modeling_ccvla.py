@@ -62,6 +62,7 @@ from torch import Tensor, nn
 
 from lerobot_ccvla import schema
 from lerobot_ccvla.policies.ccvla.checkpoint_report import LoadReport, quiet_root_records_from
+from lerobot_ccvla.policies.ccvla.chunk_blending import ChunkCrossfade
 from lerobot_ccvla.policies.ccvla.chunk_coherence import CoherentChunkSelector, repeat_batch
 from lerobot_ccvla.policies.ccvla.chunk_smoothing import smooth_chunk
 from lerobot_ccvla.policies.ccvla.configuration_ccvla import OBS_WRENCH_HISTORY, CCVLAConfig
@@ -520,17 +521,26 @@ class CCVLAPolicy(PI0Policy):
     def reset(self) -> None:
         super().reset()
         self._coherence = CoherentChunkSelector()
+        self._crossfade = ChunkCrossfade(self.config.chunk_blend) if self.config.chunk_blend else None
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor]) -> Tensor:
         """pi0's queue of ``n_action_steps`` actions; with ``coherent_samples`` K > 1 each refill samples K
-        chunks and queues the one most coherent with the previous chunk (:mod:`.chunk_coherence`)."""
-        k = self.config.coherent_samples
-        if k <= 1 or len(self._action_queue) > 0:
+        chunks and queues the one most coherent with the previous chunk (:mod:`.chunk_coherence`); with
+        ``chunk_blend`` m > 0 the refill's first m actions are cross-faded with the previous plan
+        (:mod:`.chunk_blending`)."""
+        k, n = self.config.coherent_samples, self.config.n_action_steps
+        if len(self._action_queue) > 0 or (k <= 1 and self._crossfade is None):
             return super().select_action(batch)
-        chunks = self.predict_action_chunk(repeat_batch(batch, k))
-        chunk = self._coherence.select(chunks.view(-1, k, *chunks.shape[1:]), self.config.n_action_steps)
-        self._action_queue.extend(chunk[:, : self.config.n_action_steps].transpose(0, 1))
+        self.eval()
+        if k > 1:
+            chunks = self.predict_action_chunk(repeat_batch(batch, k))
+            chunk = self._coherence.select(chunks.view(-1, k, *chunks.shape[1:]), n)
+        else:
+            chunk = self.predict_action_chunk(batch)
+        if self._crossfade is not None:
+            chunk = self._crossfade(chunk, n)
+        self._action_queue.extend(chunk[:, :n].transpose(0, 1))
         return self._action_queue.popleft()
 
     @torch.no_grad()
