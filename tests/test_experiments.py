@@ -343,3 +343,35 @@ def test_result_table_merges_work_dirs_and_per_family_sampling(tmp_path, capsys)
     # without picking labels, the default-sampling PB cell collides with the smoothed one
     assert results.main([str(pb), str(pi), "--merge-sampling"]) == 2
     assert "several cells for [('ccvla', 'pb_base')]" in capsys.readouterr().out
+
+
+def test_force_matters_eval_chunk_blend_names_its_cells_passes_the_flag_and_refuses_a_blend_too_long(
+    tmp_path, capsys
+):
+    r = force_matters.Recipe(stage1_steps=300, stage2_steps=100)
+    blend = force_matters.parse_chunk_blend("ow=5,wb=0")
+    steps = force_matters.build_plan(
+        tmp_path, ["ow", "wb"], ["pi0"], r, 50, 1000, None, {"ow": 0.0}, {}, {}, blend
+    )
+    evals = {s.name: s for s in steps if s.name.startswith("eval/")}
+    assert set(evals) == {"eval/pi0-noise0-blend5/ow_base", "eval/pi0/wb_base", "eval/pi0/wb_ood"}
+    assert "--policy.chunk_blend=5" in evals["eval/pi0-noise0-blend5/ow_base"].cmd
+    assert not any("chunk_blend" in a for a in evals["eval/pi0/wb_base"].cmd)
+    assert results.base_method("ccvla-noise0-smooth7-blend5") == "ccvla"
+    for bad in ("ow=-1", "ow=1.5"):
+        with pytest.raises(argparse.ArgumentTypeError, match=">= 0"):
+            force_matters.parse_chunk_blend(bad)
+    # the previous chunk plans chunk - n_action_steps = 20 - 5 steps ahead; a longer blend is refused
+    with pytest.raises(SystemExit):
+        force_matters.main(["--work-dir", str(tmp_path), "--eval-chunk-blend", "pb=16", "--dry-run"])
+    assert "exceeds chunk - actions per inference = 15" in capsys.readouterr().err
+    from lerobot_ccvla_sim.experiments import reproduce
+
+    with pytest.raises(SystemExit):
+        reproduce.main(
+            ["--work-dir", str(tmp_path), "--eval-n-action-steps", "pb=10", "--eval-chunk-blend", "pb=11",
+             "--dry-run"]
+        )  # fmt: skip
+    assert "exceeds chunk - actions per inference = 10" in capsys.readouterr().err
+    assert force_matters.main(["--work-dir", str(tmp_path), "--eval-chunk-blend", "pb=15", "--dry-run"]) == 0
+    assert "eval/ccvla-noise1-smooth7-blend15/pb_base" in capsys.readouterr().out

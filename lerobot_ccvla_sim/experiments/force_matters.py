@@ -63,19 +63,23 @@ VALIDATED_SMOOTHING: dict[str, int] = {"pb": 7, "ow": 7, "wb": 7}
 VALIDATED_END_ON_SUCCESS: tuple[str, ...] = ("wb",)
 # --policy.n_action_steps at evaluation (actions run per inference; not in it: the recipe's, set in training)
 VALIDATED_N_ACTION_STEPS: dict[str, int] = {}
+# --policy.chunk_blend at evaluation (actions over which a replan's chunk is cross-faded in; not in it: off)
+VALIDATED_CHUNK_BLEND: dict[str, int] = {}
 
 
 def sampling_with_defaults(
     noise_scales: dict[str, float] | None,
     smoothing: dict[str, int] | None,
     n_action_steps: dict[str, int] | None = None,
-) -> tuple[dict[str, float], dict[str, int], dict[str, int]]:
-    """The validated per-family sampling (start-noise std, chunk smoothing, actions per inference),
-    overridden family by family by what the flags gave."""
+    chunk_blend: dict[str, int] | None = None,
+) -> tuple[dict[str, float], dict[str, int], dict[str, int], dict[str, int]]:
+    """The validated per-family sampling (start-noise std, chunk smoothing, actions per inference, chunk
+    cross-fade), overridden family by family by what the flags gave."""
     return (
         {**VALIDATED_NOISE_SCALES, **(noise_scales or {})},
         {**VALIDATED_SMOOTHING, **(smoothing or {})},
         {**VALIDATED_N_ACTION_STEPS, **(n_action_steps or {})},
+        {**VALIDATED_CHUNK_BLEND, **(chunk_blend or {})},
     )
 
 
@@ -214,12 +218,14 @@ def eval_step(
     trace: bool = False,
     episode_length: int | None = None,
     n_action_steps: int | None = None,
+    chunk_blend: int | None = None,
 ) -> Step:
     """``lerobot-eval`` of one cell. ``noise_scale`` (None: the policy's own, π0's std 1) is passed as
     ``--policy.inference_noise_scale`` and names the cell ``<method>-noise<scale>``, ``smoothing`` (None or 0:
     off) as ``--policy.chunk_smoothing`` with ``-smooth<window>`` in the name, so cells evaluated with
     different sampling settings never overwrite each other and appear as separate rows of the table;
-    ``n_action_steps`` (None: the checkpoint's) as ``--policy.n_action_steps`` with ``-replan<n>``.
+    ``n_action_steps`` (None: the checkpoint's) as ``--policy.n_action_steps`` with ``-replan<n>``,
+    ``chunk_blend`` (None or 0: off) as ``--policy.chunk_blend`` with ``-blend<m>``.
 
     ``label`` names the cell instead; ``controller_mode`` is ``--env.controller_mode`` (None: VG-ACC's
     variable mode); ``trace`` also writes the episodes' force profiles (``--env.trace_path``, next to the
@@ -228,10 +234,12 @@ def eval_step(
         label = method if noise_scale is None else f"{method}-noise{noise_scale:g}"
         label += f"-smooth{smoothing}" if smoothing else ""
         label += f"-replan{n_action_steps}" if n_action_steps else ""
+        label += f"-blend{chunk_blend}" if chunk_blend else ""
     out = work / "eval" / label / condition
     noise = [] if noise_scale is None else [f"--policy.inference_noise_scale={noise_scale}"]
     noise += [f"--policy.chunk_smoothing={smoothing}"] if smoothing else []
     noise += [f"--policy.n_action_steps={n_action_steps}"] if n_action_steps else []
+    noise += [f"--policy.chunk_blend={chunk_blend}"] if chunk_blend else []
     env = [f"--env.controller_mode={controller_mode}"] if controller_mode else []
     env += [f"--env.trace_path={out / 'trace.jsonl'}"] if trace else []
     env += [f"--env.episode_length={episode_length}"] if episode_length else []
@@ -273,13 +281,15 @@ def build_plan(
     noise_scales: dict[str, float] | None = None,
     smoothing: dict[str, int] | None = None,
     n_action_steps: dict[str, int] | None = None,
+    chunk_blend: dict[str, int] | None = None,
 ) -> list[Step]:
     """Every step of the experiment, in the order it runs (each family: demos, trainings, evaluations).
     ``noise_scales``: family id → evaluation start-noise scale (families not in it: the policy's own);
     ``smoothing``: family id → ``--policy.chunk_smoothing`` window of its evaluations (not in it: off);
     ``n_action_steps``: family id → ``--policy.n_action_steps`` of its evaluations (not in it: the
-    recipe's)."""
+    recipe's); ``chunk_blend``: family id → ``--policy.chunk_blend`` of its evaluations (not in it: off)."""
     noise_scales, smoothing, n_action_steps = noise_scales or {}, smoothing or {}, n_action_steps or {}
+    chunk_blend = chunk_blend or {}
     steps: list[Step] = []
     budget = r.stage1_steps + r.stage2_steps
     for fam_id in families:
@@ -312,6 +322,7 @@ def build_plan(
                             noise_scales.get(fam_id),
                             smoothing.get(fam_id) or None,
                             n_action_steps=n_action_steps.get(fam_id),
+                            chunk_blend=chunk_blend.get(fam_id) or None,
                         )
                     )
     return steps
@@ -349,12 +360,47 @@ def add_n_action_steps_flag(ap: argparse.ArgumentParser) -> None:
     )
 
 
-def check_n_action_steps(ap: argparse.ArgumentParser, n_action_steps: dict[str, int], r: Recipe) -> None:
-    """Refuse (``ap.error``) evaluation ``n_action_steps`` longer than the recipe's chunk, before anything
-    runs."""
+def parse_chunk_blend(text: str) -> dict[str, int]:
+    """``--eval-chunk-blend``: one count for all families (``5``) or family=count pairs (0: off)."""
+    out = parse_noise_scales(text)
+    bad = {k: v for k, v in out.items() if not (v == int(v) and v >= 0)}
+    if bad:
+        raise argparse.ArgumentTypeError(f"{text!r}: blend lengths must be integers >= 0, got {bad}")
+    return {k: int(v) for k, v in out.items()}
+
+
+def add_chunk_blend_flag(ap: argparse.ArgumentParser) -> None:
+    """``--eval-chunk-blend`` (family → ``--policy.chunk_blend`` of its evaluations), shared with
+    ``reproduce``."""
+    validated = ",".join(f"{k}={v}" for k, v in VALIDATED_CHUNK_BLEND.items()) or "none"
+    ap.add_argument(
+        "--eval-chunk-blend",
+        type=parse_chunk_blend,
+        default=None,
+        help="lerobot-eval --policy.chunk_blend (actions over which a replan's chunk is cross-faded with the "
+        f"previous plan, 0 = off): one count or family=count pairs (families not given: the validated "
+        f"{validated}, others off); choose it on validation seeds like the noise scale",
+    )
+
+
+def check_n_action_steps(
+    ap: argparse.ArgumentParser,
+    n_action_steps: dict[str, int],
+    r: Recipe,
+    chunk_blend: dict[str, int] | None = None,
+) -> None:
+    """Refuse (``ap.error``) evaluation ``n_action_steps`` longer than the recipe's chunk, and a chunk blend
+    longer than what the previous chunk still plans (chunk − actions per inference), before anything runs."""
     too_long = {k: v for k, v in n_action_steps.items() if v > r.chunk_size}
     if too_long:
         ap.error(f"--eval-n-action-steps {too_long} exceeds the chunk ({r.chunk_size} actions)")
+    for fam, m in (chunk_blend or {}).items():
+        room = r.chunk_size - n_action_steps.get(fam, r.n_action_steps)
+        if m > room:
+            ap.error(
+                f"--eval-chunk-blend {fam}={m} exceeds chunk - actions per inference = {room}: the previous "
+                "chunk plans no further"
+            )
 
 
 def parse_noise_scales(text: str) -> dict[str, float]:
@@ -479,6 +525,7 @@ def main(argv: list[str] | None = None) -> int:
         + ", others off); choose it on validation seeds like the noise scale",
     )
     add_n_action_steps_flag(ap)
+    add_chunk_blend_flag(ap)
     ap.add_argument("--dry-run", action="store_true", help="print the plan and exit")
     ap.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     args = ap.parse_args(argv)
@@ -499,13 +546,13 @@ def main(argv: list[str] | None = None) -> int:
         end_on_success=args.end_on_success,
     )
     work = args.work_dir.resolve()
-    noise_scales, smoothing, n_action_steps = sampling_with_defaults(
-        args.eval_noise_scale, args.eval_chunk_smoothing, args.eval_n_action_steps
+    noise_scales, smoothing, n_action_steps, chunk_blend = sampling_with_defaults(
+        args.eval_noise_scale, args.eval_chunk_smoothing, args.eval_n_action_steps, args.eval_chunk_blend
     )
-    check_n_action_steps(ap, n_action_steps, recipe)
+    check_n_action_steps(ap, n_action_steps, recipe, chunk_blend)
     steps = build_plan(
         work, args.families, args.methods, recipe, args.episodes, args.seed, args.conditions, noise_scales,
-        smoothing, n_action_steps,
+        smoothing, n_action_steps, chunk_blend,
     )  # fmt: skip
     if args.dry_run:
         print(describe(steps))

@@ -33,6 +33,7 @@ from lerobot_ccvla_sim.experiments import report
 from lerobot_ccvla_sim.experiments.force_matters import (
     FAMILIES,
     Recipe,
+    add_chunk_blend_flag,
     add_end_on_success_flag,
     add_n_action_steps_flag,
     check_n_action_steps,
@@ -206,6 +207,7 @@ class Plan:
     noise_scales: dict[str, float] | None = None  # family → --policy.inference_noise_scale (π0 family)
     smoothing: dict[str, int] | None = None  # family → --policy.chunk_smoothing (π0 family)
     n_action_steps: dict[str, int] | None = None  # family → --policy.n_action_steps at evaluation (π0 family)
+    chunk_blend: dict[str, int] | None = None  # family → --policy.chunk_blend at evaluation (π0 family)
 
 
 def _trainings(work: Path, fam_id: str, name: str, r: Recipe) -> tuple[list[Step], Path]:
@@ -267,6 +269,7 @@ def build_plan(work: Path, plan: Plan, r: Recipe) -> list[Step]:
                     trace=condition.startswith("wb_"),
                     episode_length=plan.episode_length,
                     n_action_steps=(plan.n_action_steps or {}).get(fam_id) if ccvla_type else None,
+                    chunk_blend=((plan.chunk_blend or {}).get(fam_id) or None) if ccvla_type else None,
                 )
             )
     return steps
@@ -315,6 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--eval-noise-scale", type=parse_noise_scales, default=None, help=validated)
     ap.add_argument("--eval-chunk-smoothing", type=parse_smoothing, default=None, help=validated)
     add_n_action_steps_flag(ap)
+    add_chunk_blend_flag(ap)
     ap.add_argument(
         "--jobs",
         type=int,
@@ -353,8 +357,8 @@ def resolve(args: argparse.Namespace) -> tuple[Plan, Recipe]:
         demos={k: QUICK["demos"] if quick else FAMILIES[k].demos for k in families},
         episode_length=QUICK["episode_length"] if quick else None,
     )
-    plan.noise_scales, plan.smoothing, plan.n_action_steps = sampling_with_defaults(
-        args.eval_noise_scale, args.eval_chunk_smoothing, args.eval_n_action_steps
+    plan.noise_scales, plan.smoothing, plan.n_action_steps, plan.chunk_blend = sampling_with_defaults(
+        args.eval_noise_scale, args.eval_chunk_smoothing, args.eval_n_action_steps, args.eval_chunk_blend
     )
     return plan, r
 
@@ -369,7 +373,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.jobs is not None and args.jobs < 1:
         ap.error(f"--jobs {args.jobs} must be >= 1")
     plan, recipe = resolve(args)
-    check_n_action_steps(ap, plan.n_action_steps, recipe)
+    check_n_action_steps(ap, plan.n_action_steps, recipe, plan.chunk_blend)
     work = args.work_dir.resolve()
     steps = build_plan(work, plan, recipe)
     planned = sum(s.estimate_s for s in steps)
