@@ -85,6 +85,8 @@ def test_validated_sampling_and_demo_ending_are_the_defaults_and_flags_override_
         step = by[f"eval/ccvla/{cond}"]
         assert float(_flag(step, "policy.inference_noise_scale")) == fm.VALIDATED_NOISE_SCALES[fam]
         assert int(_flag(step, "policy.chunk_smoothing")) == fm.VALIDATED_SMOOTHING[fam]
+        blend = _flag(step, "policy.chunk_blend")
+        assert (None if blend is None else int(blend)) == fm.VALIDATED_CHUNK_BLEND.get(fam)
         assert _flag(by[f"eval/dp/{cond}"], "policy.inference_noise_scale") is None  # DP: no π0 sampling
     assert r.end_on_success == fm.VALIDATED_END_ON_SUCCESS == ("wb",)
     assert "--end-on-success" in by["demos/wb"].cmd and "--end-on-success" not in by["demos/pb"].cmd

@@ -63,8 +63,10 @@ VALIDATED_SMOOTHING: dict[str, int] = {"pb": 7, "ow": 7, "wb": 7}
 VALIDATED_END_ON_SUCCESS: tuple[str, ...] = ("wb",)
 # --policy.n_action_steps at evaluation (actions run per inference; not in it: the recipe's, set in training)
 VALIDATED_N_ACTION_STEPS: dict[str, int] = {}
-# --policy.chunk_blend at evaluation (actions over which a replan's chunk is cross-faded in; not in it: off)
-VALIDATED_CHUNK_BLEND: dict[str, int] = {}
+# --policy.chunk_blend at evaluation (actions over which a replan's chunk is cross-faded in; not in it: off).
+# Validation (stop 26): OW 28 → 54 (5) → 80 % (10), PI 32 → 40 (5) / 42 % (10), WB 96 → 94 % (5) with the
+# force error 8.6 → 6.3 %; PB 8 → 0 % (5: no latch), so PB stays off.
+VALIDATED_CHUNK_BLEND: dict[str, int] = {"ow": 10, "pi": 10, "wb": 5}
 
 
 def sampling_with_defaults(
