@@ -206,3 +206,19 @@ def test_sampling_flags_match_the_ccvla_types():
     smooth = policy.predict_action_chunk(batch)
     rough = (a[:, 2:] - 2 * a[:, 1:-1] + a[:, :-2]).abs().mean()
     assert (smooth[:, 2:] - 2 * smooth[:, 1:-1] + smooth[:, :-2]).abs().mean() < rough
+
+
+def test_chunk_blend_cross_fades_each_replan_like_the_ccvla_types(monkeypatch):
+    with pytest.raises(ValueError, match="chunk_blend=99"):
+        CCVLAPi05Config(chunk_blend=99)
+    policy, pre, _ = _tiny()
+    obs = {f"{schema.IMAGE_KEY_PREFIX}{c}": torch.rand(3, 32, 32) for c in schema.CAMERA_NAMES}
+    batch = pre({**obs, schema.STATE_KEY: torch.zeros(len(schema.state_names(10))), "task": "wipe the board"})
+    policy.config.chunk_blend = 2
+    policy.reset()
+    chunks = iter([torch.zeros(1, CHUNK, schema.ACTION_DIM), torch.ones(1, CHUNK, schema.ACTION_DIM)])
+    monkeypatch.setattr(policy, "predict_action_chunk", lambda b, **kw: next(chunks))
+    n = policy.config.n_action_steps
+    actions = torch.stack([policy.select_action(batch) for _ in range(2 * n)])  # two replans
+    assert torch.all(actions[:n] == 0.0)
+    assert torch.allclose(actions[n:, 0, 0], torch.tensor([1 / 3, 2 / 3, 1.0, 1.0]))

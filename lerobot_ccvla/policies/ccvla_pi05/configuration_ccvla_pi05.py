@@ -20,6 +20,7 @@ from lerobot.policies.pi05.configuration_pi05 import PI05Config
 from lerobot.utils.constants import OBS_STATE
 
 from lerobot_ccvla import schema
+from lerobot_ccvla.policies.ccvla.chunk_blending import check_chunk_blend
 from lerobot_ccvla.policies.ccvla.chunk_smoothing import check_sampling_flags
 from lerobot_ccvla.policies.ccvla.presets import resolve_preset_inputs
 
@@ -47,6 +48,8 @@ class CCVLAPi05Config(PI05Config):
     inference_noise_scale: float = 1.0
     # Inference: window (actions, odd) of the local-line Savitzky-Golay smoothing of each chunk; 0 = off.
     chunk_smoothing: int = 0
+    # Inference: actions over which a replan's new chunk is cross-faded with the previous plan (0 = off).
+    chunk_blend: int = 0
     # Prompt length in tokens (ByT5 is one token per byte: the task string + the discretised state fit).
     tokenizer_max_length: int = 200
     # Never push to the Hub unless asked.
@@ -58,6 +61,7 @@ class CCVLAPi05Config(PI05Config):
         )
         super().__post_init__()
         check_sampling_flags(self.inference_noise_scale, self.chunk_smoothing, self.chunk_size)
+        check_chunk_blend(self.chunk_blend, self.chunk_size, self.n_action_steps)
         if not self.prompt_state_names:
             raise ValueError("prompt_state_names is empty: name the observation.state entries of the prompt")
         if len(set(self.prompt_state_names)) != len(self.prompt_state_names):

@@ -20,6 +20,7 @@ from lerobot.policies.rtc.modeling_rtc import RTCProcessor
 from lerobot.utils.constants import OBS_LANGUAGE_TOKENS
 from torch import Tensor, nn
 
+from lerobot_ccvla.policies.ccvla.chunk_blending import ChunkCrossfade
 from lerobot_ccvla.policies.ccvla.chunk_smoothing import smooth_chunk
 from lerobot_ccvla.policies.ccvla.presets import PRESETS, build_backbone
 from lerobot_ccvla.policies.ccvla_pi05.configuration_ccvla_pi05 import CCVLAPi05Config
@@ -74,6 +75,22 @@ class CCVLAPi05Policy(PI05Policy):
             self.model.gradient_checkpointing_enable()
         self.model.to(config.device)
         self.reset()
+
+    def reset(self) -> None:
+        super().reset()
+        self._crossfade = ChunkCrossfade(self.config.chunk_blend) if self.config.chunk_blend else None
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor]) -> Tensor:
+        """π0.5's queue of ``n_action_steps`` actions; with ``chunk_blend`` m > 0 each refill's first m
+        actions are cross-faded with the previous plan (``lerobot_ccvla.policies.ccvla.chunk_blending``)."""
+        if self._crossfade is None or len(self._action_queue) > 0:
+            return super().select_action(batch)
+        self.eval()
+        n = self.config.n_action_steps
+        chunk = self._crossfade(self.predict_action_chunk(batch), n)
+        self._action_queue.extend(chunk[:, :n].transpose(0, 1))
+        return self._action_queue.popleft()
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
