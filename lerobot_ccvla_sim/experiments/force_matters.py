@@ -109,6 +109,7 @@ class Recipe:
     history_period_s: float = 0.1  # one history block mean (s): 10 × 0.1 s = the last second
     wrench_label_lead: int = 0  # frames the wrench targets lead the pose targets (--policy.wrench_label_lead)
     relative_wrench: bool = False  # --policy.relative_wrench for the variants that see the wrench (not π0)
+    mask_unforeseen_drop_n: float = 0.0  # --policy.mask_unforeseen_drop_n (N) for those variants (0: off)
     end_on_success: tuple[str, ...] = ()  # families whose demonstrations end on the task's success frame
 
 
@@ -159,6 +160,12 @@ def ccvla_policy_args(variant: str, stage: int, steps: int, r: Recipe) -> list[s
         f"--policy.history_len={r.history_len}",
         f"--policy.wrench_label_lead={r.wrench_label_lead}",
         f"--policy.relative_wrench={str(r.relative_wrench and variant != 'pi0').lower()}",
+        # only when on, so the commands (and done markers) of runs without it stay as they were
+        *(
+            [f"--policy.mask_unforeseen_drop_n={r.mask_unforeseen_drop_n:g}"]
+            if r.mask_unforeseen_drop_n and variant != "pi0"
+            else []
+        ),
     ]
 
 
@@ -507,6 +514,15 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="--policy.relative_wrench for every variant that sees the wrench (π0 keeps absolute labels)",
     )
+    ap.add_argument(
+        "--mask-unforeseen-drop",
+        type=float,
+        default=d.mask_unforeseen_drop_n,
+        metavar="N",
+        help="--policy.mask_unforeseen_drop_n for every variant that sees the wrench: chunk targets after a "
+        "force drop of more than N newtons per frame that the observation does not show yet are masked "
+        "(0 = off)",
+    )
     add_end_on_success_flag(ap)
     ap.add_argument(
         "--eval-noise-scale",
@@ -545,6 +561,7 @@ def main(argv: list[str] | None = None) -> int:
         history_period_s=args.history_period_s,
         wrench_label_lead=args.wrench_label_lead,
         relative_wrench=args.relative_wrench,
+        mask_unforeseen_drop_n=args.mask_unforeseen_drop,
         end_on_success=args.end_on_success,
     )
     work = args.work_dir.resolve()

@@ -13,6 +13,7 @@ Baselines and ablations of the paper run through the same code path via ``--poli
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -29,6 +30,8 @@ from lerobot_ccvla.policies.ccvla.presets import resolve_preset_inputs
 OBS_WRENCH_HISTORY = "observation.wrench_history"
 # (B, 6) current wrench / action wrench std, written by ccvla_wrench_reference (--policy.relative_wrench).
 OBS_WRENCH_REFERENCE = "observation.wrench_reference"
+# (B,) N: how far the current force lies below the peak of its history, written by ccvla_wrench_events.
+OBS_WRENCH_DROP = "observation.wrench_drop"
 
 # variant -> (uses force modules, uses the history encoder, two-stage, current wrench in the state)
 VARIANTS: dict[str, tuple[bool, bool, bool, bool]] = {
@@ -128,6 +131,8 @@ class CCVLAConfig(PI0Config):
     wrench_label_lead: int = 0
     # The chunk's wrench as offsets from the wrench measured at the chunk's start (wrench-seeing variants).
     relative_wrench: bool = False
+    # Training: mask chunk targets after a force drop > this (N/frame) unseen in the observation (0 = off).
+    mask_unforeseen_drop_n: float = 0.0
 
     # Normalisation-scale floor of force channels (N), for the state's wrench and the history.
     force_scale_floor: float = 2.0
@@ -161,6 +166,8 @@ class CCVLAConfig(PI0Config):
     coherent_samples: int = 1
     # Inference: actions over which a replan's new chunk is cross-faded with the previous plan (0 = off).
     chunk_blend: int = 0
+    # Inference: replan at once when the measured force falls this far (N) below its history's peak (0 = off).
+    replan_on_drop_n: float = 0.0
     # Never push to the Hub unless asked.
     push_to_hub: bool = False  # type: ignore[assignment]
 
@@ -235,6 +242,10 @@ class CCVLAConfig(PI0Config):
             raise ValueError(f"chunk_size must be >= 1, got {self.chunk_size}")
         check_sampling_flags(self.inference_noise_scale, self.chunk_smoothing, self.chunk_size)
         check_chunk_blend(self.chunk_blend, self.chunk_size, self.n_action_steps)
+        for name in ("mask_unforeseen_drop_n", "replan_on_drop_n"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name}={value!r} must be a finite force in N, >= 0 (0 = off)")
         if self.relative_wrench and not (self.state_includes_wrench or self.uses_fvlmoe):
             raise ValueError(
                 f"relative_wrench needs a variant that sees the current wrench; {self.variant!r} does not "

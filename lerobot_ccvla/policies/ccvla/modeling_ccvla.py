@@ -65,13 +65,14 @@ from lerobot_ccvla.policies.ccvla.checkpoint_report import LoadReport, quiet_roo
 from lerobot_ccvla.policies.ccvla.chunk_blending import ChunkCrossfade
 from lerobot_ccvla.policies.ccvla.chunk_coherence import CoherentChunkSelector, repeat_batch
 from lerobot_ccvla.policies.ccvla.chunk_smoothing import smooth_chunk
-from lerobot_ccvla.policies.ccvla.configuration_ccvla import OBS_WRENCH_HISTORY, CCVLAConfig
+from lerobot_ccvla.policies.ccvla.configuration_ccvla import OBS_WRENCH_DROP, OBS_WRENCH_HISTORY, CCVLAConfig
 from lerobot_ccvla.policies.ccvla.force_encoder import ForceHistoryEncoder, RealTimeForceMapper
 from lerobot_ccvla.policies.ccvla.forcevla_fusion import FVLMoEBlock, GuidedActionOutProj
 from lerobot_ccvla.policies.ccvla.label_lead import lead_wrench_targets
 from lerobot_ccvla.policies.ccvla.moe import FusionMoEResidualLinear, MoEResidualLinear, SparseMoE
 from lerobot_ccvla.policies.ccvla.presets import PRESETS, build_backbone
 from lerobot_ccvla.policies.ccvla.relative_wrench import wrench_chunk_absolute, wrench_targets_relative
+from lerobot_ccvla.policies.ccvla.wrench_events import DropReplanTrigger
 
 logger = logging.getLogger(__name__)
 
@@ -522,15 +523,22 @@ class CCVLAPolicy(PI0Policy):
         super().reset()
         self._coherence = CoherentChunkSelector()
         self._crossfade = ChunkCrossfade(self.config.chunk_blend) if self.config.chunk_blend else None
+        drop_n = self.config.replan_on_drop_n
+        self._drop_trigger = DropReplanTrigger(drop_n) if drop_n else None
+        self._executed = 0  # actions run since the last refill (the cross-fade's shift)
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor]) -> Tensor:
         """pi0's queue of ``n_action_steps`` actions; with ``coherent_samples`` K > 1 each refill samples K
         chunks and queues the one most coherent with the previous chunk (:mod:`.chunk_coherence`); with
         ``chunk_blend`` m > 0 the refill's first m actions are cross-faded with the previous plan
-        (:mod:`.chunk_blending`)."""
+        (:mod:`.chunk_blending`); with ``replan_on_drop_n`` > 0 a sudden force drop empties the queue first
+        (:mod:`.wrench_events`)."""
+        if self._drop_trigger is not None and self._drop_trigger(self._wrench_drop(batch)):
+            self._action_queue.clear()
         k, n = self.config.coherent_samples, self.config.n_action_steps
         if len(self._action_queue) > 0 or (k <= 1 and self._crossfade is None):
+            self._executed += 1
             return super().select_action(batch)
         self.eval()
         if k > 1:
@@ -539,9 +547,21 @@ class CCVLAPolicy(PI0Policy):
         else:
             chunk = self.predict_action_chunk(batch)
         if self._crossfade is not None:
-            chunk = self._crossfade(chunk, n)
+            chunk = self._crossfade(chunk, self._executed)
         self._action_queue.extend(chunk[:, :n].transpose(0, 1))
+        self._executed = 1
         return self._action_queue.popleft()
+
+    @staticmethod
+    def _wrench_drop(batch: dict[str, Tensor]) -> Tensor:
+        drop = batch.get(OBS_WRENCH_DROP)
+        if drop is None:
+            raise ValueError(
+                f"replan_on_drop_n needs {OBS_WRENCH_DROP!r} from the ccvla_wrench_events pre-processor "
+                "step; this checkpoint's saved pre-processor predates it: retrain, or leave "
+                "--policy.replan_on_drop_n=0"
+            )
+        return drop
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:

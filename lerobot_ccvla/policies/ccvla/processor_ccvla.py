@@ -3,7 +3,8 @@
 Pre-processor (order is part of the saved JSON contract)::
 
     rename_observations -> add_batch_dim -> pi0_new_line -> ccvla_tokenizer -> device
-        -> ccvla_wrench_reference (no-op unless --policy.relative_wrench) -> ccvla_split_state
+        -> ccvla_wrench_events -> ccvla_wrench_reference (no-op unless --policy.relative_wrench)
+        -> ccvla_split_state
         -> normalizer (actions; images identity) ...
     ... unnormalizer (actions) -> device(cpu)
 
@@ -36,6 +37,7 @@ from lerobot.processor import (
     ProcessorStep,
     ProcessorStepRegistry,
     TokenizerProcessorStep,
+    TransitionKey,
     make_default_policy_processor_steps,
     make_policy_processor_pipelines,
 )
@@ -44,9 +46,16 @@ from transformers import ByT5Tokenizer
 
 from lerobot_ccvla import schema
 from lerobot_ccvla.policies.ccvla.configuration_ccvla import (
+    OBS_WRENCH_DROP,
     OBS_WRENCH_HISTORY,
     OBS_WRENCH_REFERENCE,
     CCVLAConfig,
+)
+from lerobot_ccvla.policies.ccvla.wrench_events import (
+    force_indices,
+    label_forces,
+    unforeseen_drop_mask,
+    visible_drop,
 )
 
 BUILTIN_TOKENIZERS = ("builtin:byt5",)
@@ -230,6 +239,65 @@ class CCVLASplitStateProcessorStep(ObservationProcessorStep):
         return features
 
 
+@ProcessorStepRegistry.register(name="ccvla_wrench_events")
+@dataclass
+class CCVLAWrenchEventsProcessorStep(ProcessorStep):
+    """Sudden force drops (:mod:`.wrench_events`), read from the raw state before normalisation.
+
+    Always writes ``observation.wrench_drop`` ``(B,)`` (N below the history's peak;
+    ``--policy.replan_on_drop_n`` reads it at inference). With ``mask_drop_n`` > 0 and a ``(B, T, 13)``
+    action chunk in the transition (training), ORs the steps after an unforeseen drop into ``action_is_pad``.
+    A no-op without state names (processors built before a dataset filled them).
+    """
+
+    state_names: list[str] | None = None
+    history_len: int = 0
+    mask_drop_n: float = 0.0
+
+    def __post_init__(self) -> None:
+        self._idx: tuple[list[int], list[list[int]]] | None = None
+        if self.state_names and self.history_len > 0:
+            self._idx = force_indices([str(n) for n in self.state_names], self.history_len)
+        elif self.mask_drop_n > 0:
+            raise ValueError(
+                "ccvla_wrench_events: mask_unforeseen_drop_n needs the dataset's observation.state names and "
+                "its wrench history (history_len > 0)"
+            )
+
+    def __call__(self, transition: Any) -> Any:
+        obs = transition.get(TransitionKey.OBSERVATION)
+        if self._idx is None or not obs or OBS_STATE not in obs:
+            return transition
+        state = torch.as_tensor(obs[OBS_STATE]).float()
+        now_idx, hist_idx = self._idx
+        dev = state.device
+        f_now = state[..., torch.as_tensor(now_idx, device=dev)]
+        f_hist = state[..., torch.as_tensor(hist_idx, device=dev)]  # (..., h, 3)
+        drop = visible_drop(f_now, f_hist)
+        out = dict(transition)
+        out[TransitionKey.OBSERVATION] = {**obs, OBS_WRENCH_DROP: drop}
+        action = transition.get(TransitionKey.ACTION)
+        if self.mask_drop_n > 0 and isinstance(action, torch.Tensor) and action.ndim == 3:
+            mask = unforeseen_drop_mask(label_forces(action.float()), f_now, drop, self.mask_drop_n)
+            comp = dict(transition.get(TransitionKey.COMPLEMENTARY_DATA) or {})
+            pad = comp.get("action_is_pad")
+            comp["action_is_pad"] = mask if pad is None else (pad.bool() | mask.to(pad.device))
+            out[TransitionKey.COMPLEMENTARY_DATA] = comp
+        return out
+
+    def get_config(self) -> dict[str, Any]:
+        return {
+            "state_names": list(self.state_names or []),
+            "history_len": self.history_len,
+            "mask_drop_n": self.mask_drop_n,
+        }
+
+    def transform_features(
+        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
+    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
+        return features  # observation.wrench_drop feeds the policy's replanning, not the network
+
+
 @ProcessorStepRegistry.register(name="ccvla_wrench_reference")
 @dataclass
 class CCVLAWrenchReferenceProcessorStep(ObservationProcessorStep):
@@ -315,6 +383,11 @@ def make_ccvla_pre_post_processors(
             padding="max_length",
         ),
         steps.to_device,
+        CCVLAWrenchEventsProcessorStep(
+            state_names=config.state_feature_names,
+            history_len=config.history_len,
+            mask_drop_n=config.mask_unforeseen_drop_n,
+        ),
         CCVLAWrenchReferenceProcessorStep(
             enabled=config.relative_wrench, state_names=config.state_feature_names, stats=dataset_stats
         ),
