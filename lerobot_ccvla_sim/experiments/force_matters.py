@@ -67,6 +67,9 @@ VALIDATED_N_ACTION_STEPS: dict[str, int] = {}
 # Validation (stop 26): OW 28 → 54 (5) → 80 % (10), PI 32 → 40 (5) / 42 % (10), WB 96 → 94 % (5) with the
 # force error 8.6 → 6.3 %; PB 8 → 0 % (5: no latch), so PB stays off.
 VALIDATED_CHUNK_BLEND: dict[str, int] = {"ow": 10, "pi": 10, "wb": 5}
+# --policy.replan_on_drop_n at evaluation (N: a force drop that shows empties the queue and replans; not in
+# it: off). Only the methods that see the wrench get it (π0 without force must not be scheduled by force).
+VALIDATED_REPLAN_ON_DROP: dict[str, float] = {}
 
 
 def sampling_with_defaults(
@@ -74,14 +77,16 @@ def sampling_with_defaults(
     smoothing: dict[str, int] | None,
     n_action_steps: dict[str, int] | None = None,
     chunk_blend: dict[str, int] | None = None,
-) -> tuple[dict[str, float], dict[str, int], dict[str, int], dict[str, int]]:
+    replan_on_drop: dict[str, float] | None = None,
+) -> tuple[dict[str, float], dict[str, int], dict[str, int], dict[str, int], dict[str, float]]:
     """The validated per-family sampling (start-noise std, chunk smoothing, actions per inference, chunk
-    cross-fade), overridden family by family by what the flags gave."""
+    cross-fade, replanning on a force drop), overridden family by family by what the flags gave."""
     return (
         {**VALIDATED_NOISE_SCALES, **(noise_scales or {})},
         {**VALIDATED_SMOOTHING, **(smoothing or {})},
         {**VALIDATED_N_ACTION_STEPS, **(n_action_steps or {})},
         {**VALIDATED_CHUNK_BLEND, **(chunk_blend or {})},
+        {**VALIDATED_REPLAN_ON_DROP, **(replan_on_drop or {})},
     )
 
 
@@ -228,13 +233,15 @@ def eval_step(
     episode_length: int | None = None,
     n_action_steps: int | None = None,
     chunk_blend: int | None = None,
+    replan_on_drop: float | None = None,
 ) -> Step:
     """``lerobot-eval`` of one cell. ``noise_scale`` (None: the policy's own, π0's std 1) is passed as
     ``--policy.inference_noise_scale`` and names the cell ``<method>-noise<scale>``, ``smoothing`` (None or 0:
     off) as ``--policy.chunk_smoothing`` with ``-smooth<window>`` in the name, so cells evaluated with
     different sampling settings never overwrite each other and appear as separate rows of the table;
     ``n_action_steps`` (None: the checkpoint's) as ``--policy.n_action_steps`` with ``-replan<n>``,
-    ``chunk_blend`` (None or 0: off) as ``--policy.chunk_blend`` with ``-blend<m>``.
+    ``chunk_blend`` (None or 0: off) as ``--policy.chunk_blend`` with ``-blend<m>``, ``replan_on_drop`` (None
+    or 0: off) as ``--policy.replan_on_drop_n`` with ``-drop<N>``.
 
     ``label`` names the cell instead; ``controller_mode`` is ``--env.controller_mode`` (None: VG-ACC's
     variable mode); ``trace`` also writes the episodes' force profiles (``--env.trace_path``, next to the
@@ -244,11 +251,13 @@ def eval_step(
         label += f"-smooth{smoothing}" if smoothing else ""
         label += f"-replan{n_action_steps}" if n_action_steps else ""
         label += f"-blend{chunk_blend}" if chunk_blend else ""
+        label += f"-drop{replan_on_drop:g}" if replan_on_drop else ""
     out = work / "eval" / label / condition
     noise = [] if noise_scale is None else [f"--policy.inference_noise_scale={noise_scale}"]
     noise += [f"--policy.chunk_smoothing={smoothing}"] if smoothing else []
     noise += [f"--policy.n_action_steps={n_action_steps}"] if n_action_steps else []
     noise += [f"--policy.chunk_blend={chunk_blend}"] if chunk_blend else []
+    noise += [f"--policy.replan_on_drop_n={replan_on_drop:g}"] if replan_on_drop else []
     env = [f"--env.controller_mode={controller_mode}"] if controller_mode else []
     env += [f"--env.trace_path={out / 'trace.jsonl'}"] if trace else []
     env += [f"--env.episode_length={episode_length}"] if episode_length else []
@@ -291,14 +300,17 @@ def build_plan(
     smoothing: dict[str, int] | None = None,
     n_action_steps: dict[str, int] | None = None,
     chunk_blend: dict[str, int] | None = None,
+    replan_on_drop: dict[str, float] | None = None,
 ) -> list[Step]:
     """Every step of the experiment, in the order it runs (each family: demos, trainings, evaluations).
     ``noise_scales``: family id → evaluation start-noise scale (families not in it: the policy's own);
     ``smoothing``: family id → ``--policy.chunk_smoothing`` window of its evaluations (not in it: off);
     ``n_action_steps``: family id → ``--policy.n_action_steps`` of its evaluations (not in it: the
-    recipe's); ``chunk_blend``: family id → ``--policy.chunk_blend`` of its evaluations (not in it: off)."""
+    recipe's); ``chunk_blend``: family id → ``--policy.chunk_blend`` of its evaluations (not in it: off);
+    ``replan_on_drop``: family id → ``--policy.replan_on_drop_n`` of the evaluations of the methods that see
+    the wrench (not π0)."""
     noise_scales, smoothing, n_action_steps = noise_scales or {}, smoothing or {}, n_action_steps or {}
-    chunk_blend = chunk_blend or {}
+    chunk_blend, replan_on_drop = chunk_blend or {}, replan_on_drop or {}
     steps: list[Step] = []
     budget = r.stage1_steps + r.stage2_steps
     for fam_id in families:
@@ -332,6 +344,7 @@ def build_plan(
                             smoothing.get(fam_id) or None,
                             n_action_steps=n_action_steps.get(fam_id),
                             chunk_blend=chunk_blend.get(fam_id) or None,
+                            replan_on_drop=(replan_on_drop.get(fam_id) or None) if method != "pi0" else None,
                         )
                     )
     return steps
@@ -389,6 +402,26 @@ def add_chunk_blend_flag(ap: argparse.ArgumentParser) -> None:
         help="lerobot-eval --policy.chunk_blend (actions over which a replan's chunk is cross-faded with the "
         f"previous plan, 0 = off): one count or family=count pairs (families not given: the validated "
         f"{validated}, others off); choose it on validation seeds like the noise scale",
+    )
+
+
+def parse_replan_on_drop(text: str) -> dict[str, float]:
+    """``--eval-replan-on-drop``: one force (N) for all families (``4``) or family=N pairs (0: off)."""
+    return parse_noise_scales(text)  # the same form: numbers >= 0, one for all families or family=value pairs
+
+
+def add_replan_on_drop_flag(ap: argparse.ArgumentParser) -> None:
+    """``--eval-replan-on-drop`` (family → ``--policy.replan_on_drop_n``), shared with ``reproduce``."""
+    validated = ",".join(f"{k}={v:g}" for k, v in VALIDATED_REPLAN_ON_DROP.items()) or "none"
+    ap.add_argument(
+        "--eval-replan-on-drop",
+        type=parse_replan_on_drop,
+        default=None,
+        metavar="N",
+        help="lerobot-eval --policy.replan_on_drop_n for the methods that see the wrench (replan at once "
+        "when the measured force falls N newtons below its 1 s peak; 0 = off): one force or family=N pairs "
+        f"(families not given: the validated {validated}, others off); needs a checkpoint trained since the "
+        "ccvla_wrench_events step",
     )
 
 
@@ -544,6 +577,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     add_n_action_steps_flag(ap)
     add_chunk_blend_flag(ap)
+    add_replan_on_drop_flag(ap)
     ap.add_argument("--dry-run", action="store_true", help="print the plan and exit")
     ap.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     args = ap.parse_args(argv)
@@ -565,13 +599,14 @@ def main(argv: list[str] | None = None) -> int:
         end_on_success=args.end_on_success,
     )
     work = args.work_dir.resolve()
-    noise_scales, smoothing, n_action_steps, chunk_blend = sampling_with_defaults(
-        args.eval_noise_scale, args.eval_chunk_smoothing, args.eval_n_action_steps, args.eval_chunk_blend
-    )
+    noise_scales, smoothing, n_action_steps, chunk_blend, replan_on_drop = sampling_with_defaults(
+        args.eval_noise_scale, args.eval_chunk_smoothing, args.eval_n_action_steps, args.eval_chunk_blend,
+        args.eval_replan_on_drop,
+    )  # fmt: skip
     check_n_action_steps(ap, n_action_steps, recipe, chunk_blend)
     steps = build_plan(
         work, args.families, args.methods, recipe, args.episodes, args.seed, args.conditions, noise_scales,
-        smoothing, n_action_steps, chunk_blend,
+        smoothing, n_action_steps, chunk_blend, replan_on_drop,
     )  # fmt: skip
     if args.dry_run:
         print(describe(steps))

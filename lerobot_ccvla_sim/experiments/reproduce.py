@@ -36,6 +36,7 @@ from lerobot_ccvla_sim.experiments.force_matters import (
     add_chunk_blend_flag,
     add_end_on_success_flag,
     add_n_action_steps_flag,
+    add_replan_on_drop_flag,
     check_n_action_steps,
     csv_choices,
     demo_step,
@@ -208,6 +209,7 @@ class Plan:
     smoothing: dict[str, int] | None = None  # family → --policy.chunk_smoothing (π0 family)
     n_action_steps: dict[str, int] | None = None  # family → --policy.n_action_steps at evaluation (π0 family)
     chunk_blend: dict[str, int] | None = None  # family → --policy.chunk_blend at evaluation (π0 family)
+    replan_on_drop: dict[str, float] | None = None  # family → --policy.replan_on_drop_n (ccvla, force seen)
 
 
 def _trainings(work: Path, fam_id: str, name: str, r: Recipe) -> tuple[list[Step], Path]:
@@ -252,6 +254,8 @@ def build_plan(work: Path, plan: Plan, r: Recipe) -> list[Step]:
         for label, training, controller, condition in cells:
             # the π0 family (ccvla types, π0.5) shares the sampling flags; DP samples its own way
             ccvla_type = TRAININGS[training].policy in ("ccvla", "ccvla_pi05")
+            # replanning on a force drop reads the wrench: only the ccvla variants that see it
+            sees_force = TRAININGS[training].policy == "ccvla" and TRAININGS[training].variant != "pi0"
             steps.append(
                 eval_step(
                     work,
@@ -270,6 +274,7 @@ def build_plan(work: Path, plan: Plan, r: Recipe) -> list[Step]:
                     episode_length=plan.episode_length,
                     n_action_steps=(plan.n_action_steps or {}).get(fam_id) if ccvla_type else None,
                     chunk_blend=((plan.chunk_blend or {}).get(fam_id) or None) if ccvla_type else None,
+                    replan_on_drop=((plan.replan_on_drop or {}).get(fam_id) or None) if sees_force else None,
                 )
             )
     return steps
@@ -319,6 +324,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--eval-chunk-smoothing", type=parse_smoothing, default=None, help=validated)
     add_n_action_steps_flag(ap)
     add_chunk_blend_flag(ap)
+    add_replan_on_drop_flag(ap)
     ap.add_argument(
         "--jobs",
         type=int,
@@ -357,9 +363,11 @@ def resolve(args: argparse.Namespace) -> tuple[Plan, Recipe]:
         demos={k: QUICK["demos"] if quick else FAMILIES[k].demos for k in families},
         episode_length=QUICK["episode_length"] if quick else None,
     )
-    plan.noise_scales, plan.smoothing, plan.n_action_steps, plan.chunk_blend = sampling_with_defaults(
-        args.eval_noise_scale, args.eval_chunk_smoothing, args.eval_n_action_steps, args.eval_chunk_blend
-    )
+    sampling = sampling_with_defaults(
+        args.eval_noise_scale, args.eval_chunk_smoothing, args.eval_n_action_steps, args.eval_chunk_blend,
+        args.eval_replan_on_drop,
+    )  # fmt: skip
+    plan.noise_scales, plan.smoothing, plan.n_action_steps, plan.chunk_blend, plan.replan_on_drop = sampling
     return plan, r
 
 
