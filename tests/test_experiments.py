@@ -374,7 +374,7 @@ def test_force_matters_eval_chunk_blend_names_its_cells_passes_the_flag_and_refu
         )  # fmt: skip
     assert "exceeds chunk - actions per inference = 10" in capsys.readouterr().err
     assert force_matters.main(["--work-dir", str(tmp_path), "--eval-chunk-blend", "pb=15", "--dry-run"]) == 0
-    assert "eval/ccvla-noise1-smooth7-blend15/pb_base" in capsys.readouterr().out
+    assert "eval/ccvla-noise1-smooth7-blend15-drop4/pb_base" in capsys.readouterr().out  # PB's validated drop
 
 
 def test_force_matters_mask_unforeseen_drop_reaches_the_force_seeing_trainings_only(tmp_path):
@@ -382,7 +382,7 @@ def test_force_matters_mask_unforeseen_drop_reaches_the_force_seeing_trainings_o
         steps = force_matters.build_plan(tmp_path, ["pb"], ["ccvla", "pi0"], r, 50, 1000, ["pb_base"])
         return {s.name: s.cmd for s in steps if s.name.startswith("train/")}
 
-    on = train_cmds(force_matters.Recipe(mask_unforeseen_drop_n=4.0))
+    on = train_cmds(force_matters.Recipe(mask_unforeseen_drop={"pb": 4.0}))
     flag = "--policy.mask_unforeseen_drop_n=4"
     assert flag in on["train/pb/ccvla_stage1"] and flag in on["train/pb/ccvla_stage2"]
     assert not any("mask_unforeseen" in a for a in on["train/pb/pi0"])  # π0 cannot see the drop
@@ -400,6 +400,7 @@ def test_force_matters_eval_replan_on_drop_goes_to_the_force_seeing_methods_and_
     assert set(evals) == {"eval/ccvla-drop4/pb_base", "eval/pi0_force-drop4/pb_base", "eval/pi0/pb_base"}
     assert "--policy.replan_on_drop_n=4" in evals["eval/ccvla-drop4/pb_base"]
     assert not any("replan_on_drop" in a for a in evals["eval/pi0/pb_base"])  # π0 must not act on force
+    assert results.base_method("ccvla-noise1-smooth7-drop4") == "ccvla"
     assert force_matters.parse_replan_on_drop("2.5") == dict.fromkeys(force_matters.FAMILIES, 2.5)
     with pytest.raises(argparse.ArgumentTypeError, match=">= 0"):
         force_matters.parse_replan_on_drop("pb=-1")

@@ -31,7 +31,7 @@ from __future__ import annotations
 import argparse
 import shutil
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from lerobot_ccvla_sim.experiments.pipeline import Step, StepFailed, console_script, describe, run_steps
@@ -69,7 +69,10 @@ VALIDATED_N_ACTION_STEPS: dict[str, int] = {}
 VALIDATED_CHUNK_BLEND: dict[str, int] = {"ow": 10, "pi": 10, "wb": 5}
 # --policy.replan_on_drop_n at evaluation (N: a force drop that shows empties the queue and replans; not in
 # it: off). Only the methods that see the wrench get it (π0 without force must not be scheduled by force).
-VALIDATED_REPLAN_ON_DROP: dict[str, float] = {}
+# Training: --policy.mask_unforeseen_drop_n (N) per family, for the same variants. Validation (stop 27, PB, the
+# stop-25 demonstrations): 8 % (neither) → 20 % (mask; stops 24 %) → 34 % (both; stops 6 %).
+VALIDATED_REPLAN_ON_DROP: dict[str, float] = {"pb": 4.0}
+VALIDATED_MASK_UNFORESEEN_DROP: dict[str, float] = {"pb": 4.0}
 
 
 def sampling_with_defaults(
@@ -114,7 +117,8 @@ class Recipe:
     history_period_s: float = 0.1  # one history block mean (s): 10 × 0.1 s = the last second
     wrench_label_lead: int = 0  # frames the wrench targets lead the pose targets (--policy.wrench_label_lead)
     relative_wrench: bool = False  # --policy.relative_wrench for the variants that see the wrench (not π0)
-    mask_unforeseen_drop_n: float = 0.0  # --policy.mask_unforeseen_drop_n (N) for those variants (0: off)
+    # family → --policy.mask_unforeseen_drop_n (N) of its trainings of those variants (not in it: off)
+    mask_unforeseen_drop: dict[str, float] = field(default_factory=dict)
     end_on_success: tuple[str, ...] = ()  # families whose demonstrations end on the task's success frame
 
 
@@ -155,8 +159,11 @@ def schedule_args(steps: int, r: Recipe) -> list[str]:
     ]
 
 
-def ccvla_policy_args(variant: str, stage: int, steps: int, r: Recipe) -> list[str]:
-    """``--policy.*`` flags of a ``ccvla``-type training (any variant) under recipe ``r``."""
+def ccvla_policy_args(
+    variant: str, stage: int, steps: int, r: Recipe, fam_id: str | None = None
+) -> list[str]:
+    """``--policy.*`` flags of a ``ccvla``-type training (any variant) of family ``fam_id``, recipe ``r``."""
+    mask = r.mask_unforeseen_drop.get(fam_id, 0.0) if fam_id is not None else 0.0
     return [
         "--policy.type=ccvla",
         f"--policy.variant={variant}",
@@ -166,11 +173,7 @@ def ccvla_policy_args(variant: str, stage: int, steps: int, r: Recipe) -> list[s
         f"--policy.wrench_label_lead={r.wrench_label_lead}",
         f"--policy.relative_wrench={str(r.relative_wrench and variant != 'pi0').lower()}",
         # only when on, so the commands (and done markers) of runs without it stay as they were
-        *(
-            [f"--policy.mask_unforeseen_drop_n={r.mask_unforeseen_drop_n:g}"]
-            if r.mask_unforeseen_drop_n and variant != "pi0"
-            else []
-        ),
+        *([f"--policy.mask_unforeseen_drop_n={mask:g}"] if mask and variant != "pi0" else []),
     ]
 
 
@@ -191,7 +194,7 @@ def train_step(
     out = work / "train" / fam_id / name
     cmd = [
         console_script("lerobot-train"),
-        *(ccvla_policy_args(variant, stage, steps, r) if policy_args is None else policy_args),
+        *(ccvla_policy_args(variant, stage, steps, r, fam_id) if policy_args is None else policy_args),
         f"--dataset.repo_id=local/ccvla_{fam_id}",
         f"--dataset.root={work / 'data' / fam_id}",
         "--dataset.video_backend=pyav",
@@ -484,6 +487,21 @@ def add_end_on_success_flag(ap: argparse.ArgumentParser) -> None:
     )
 
 
+def add_mask_unforeseen_drop_flag(ap: argparse.ArgumentParser) -> None:
+    """``--mask-unforeseen-drop`` (family → ``--policy.mask_unforeseen_drop_n`` of its trainings), shared with
+    ``reproduce``."""
+    validated = ",".join(f"{k}={v:g}" for k, v in VALIDATED_MASK_UNFORESEEN_DROP.items()) or "none"
+    ap.add_argument(
+        "--mask-unforeseen-drop",
+        type=parse_noise_scales,  # the same form: one number >= 0 for all families, or family=value pairs
+        default=None,
+        metavar="N",
+        help="--policy.mask_unforeseen_drop_n of the trainings of the variants that see the wrench: chunk "
+        "targets after a force drop of more than N newtons per frame that the observation does not show yet "
+        f"are masked; one force or family=N pairs, 0 = off (families not given: the validated {validated})",
+    )
+
+
 def parse_families(text: str) -> tuple[str, ...]:
     """A comma list of family ids (``pb,wb``), ``all`` or ``none``."""
     if text.strip() == "all":
@@ -547,16 +565,8 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="--policy.relative_wrench for every variant that sees the wrench (π0 keeps absolute labels)",
     )
-    ap.add_argument(
-        "--mask-unforeseen-drop",
-        type=float,
-        default=d.mask_unforeseen_drop_n,
-        metavar="N",
-        help="--policy.mask_unforeseen_drop_n for every variant that sees the wrench: chunk targets after a "
-        "force drop of more than N newtons per frame that the observation does not show yet are masked "
-        "(0 = off)",
-    )
     add_end_on_success_flag(ap)
+    add_mask_unforeseen_drop_flag(ap)
     ap.add_argument(
         "--eval-noise-scale",
         type=parse_noise_scales,
@@ -595,7 +605,7 @@ def main(argv: list[str] | None = None) -> int:
         history_period_s=args.history_period_s,
         wrench_label_lead=args.wrench_label_lead,
         relative_wrench=args.relative_wrench,
-        mask_unforeseen_drop_n=args.mask_unforeseen_drop,
+        mask_unforeseen_drop={**VALIDATED_MASK_UNFORESEEN_DROP, **(args.mask_unforeseen_drop or {})},
         end_on_success=args.end_on_success,
     )
     work = args.work_dir.resolve()

@@ -32,9 +32,11 @@ from pathlib import Path
 from lerobot_ccvla_sim.experiments import report
 from lerobot_ccvla_sim.experiments.force_matters import (
     FAMILIES,
+    VALIDATED_MASK_UNFORESEEN_DROP,
     Recipe,
     add_chunk_blend_flag,
     add_end_on_success_flag,
+    add_mask_unforeseen_drop_flag,
     add_n_action_steps_flag,
     add_replan_on_drop_flag,
     check_n_action_steps,
@@ -319,6 +321,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--stage2-steps", type=int, default=None, help=f"stage II steps (default {d.stage2_steps})"
     )
     add_end_on_success_flag(ap)
+    add_mask_unforeseen_drop_flag(ap)
     validated = "as force_matters' (validated per-family defaults)"
     ap.add_argument("--eval-noise-scale", type=parse_noise_scales, default=None, help=validated)
     ap.add_argument("--eval-chunk-smoothing", type=parse_smoothing, default=None, help=validated)
@@ -352,6 +355,7 @@ def resolve(args: argparse.Namespace) -> tuple[Plan, Recipe]:
         stage2_steps=args.stage2_steps or s2,
         warmup_steps=min(Recipe.warmup_steps, max(1, (args.stage1_steps or s1) // 4)),
         end_on_success=args.end_on_success,
+        mask_unforeseen_drop={**VALIDATED_MASK_UNFORESEEN_DROP, **(args.mask_unforeseen_drop or {})},
     )
     plan = Plan(
         families=families,
