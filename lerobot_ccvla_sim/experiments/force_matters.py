@@ -69,8 +69,8 @@ VALIDATED_N_ACTION_STEPS: dict[str, int] = {}
 VALIDATED_CHUNK_BLEND: dict[str, int] = {"ow": 10, "pi": 10, "wb": 5}
 # --policy.replan_on_drop_n at evaluation (N: a force drop that shows empties the queue and replans; not in
 # it: off). Only the methods that see the wrench get it (π0 without force must not be scheduled by force).
-# Training: --policy.mask_unforeseen_drop_n (N) per family, for the same variants. Validation (stop 27, PB, the
-# stop-25 demonstrations): 8 % (neither) → 20 % (mask; stops 24 %) → 34 % (both; stops 6 %).
+# Training: --policy.mask_unforeseen_drop_n (N) per family, for the same variants. Validation (stop 27, PB,
+# the stop-25 demonstrations): 8 % (neither) → 20 % (mask; stops 24 %) → 34 % (both; stops 6 %).
 VALIDATED_REPLAN_ON_DROP: dict[str, float] = {"pb": 4.0}
 VALIDATED_MASK_UNFORESEEN_DROP: dict[str, float] = {"pb": 4.0}
 
