@@ -88,6 +88,13 @@ def test_validated_sampling_and_demo_ending_are_the_defaults_and_flags_override_
         blend = _flag(step, "policy.chunk_blend")
         assert (None if blend is None else int(blend)) == fm.VALIDATED_CHUNK_BLEND.get(fam)
         assert _flag(by[f"eval/dp/{cond}"], "policy.inference_noise_scale") is None  # DP: no π0 sampling
+        drop = fm.VALIDATED_REPLAN_ON_DROP.get(fam)
+        assert _flag(step, "policy.replan_on_drop_n") == (None if drop is None else f"{drop:g}")
+        mask = fm.VALIDATED_MASK_UNFORESEEN_DROP.get(fam)
+        for stage in ("stage1", "stage2"):
+            got = _flag(by[f"train/{fam}/ccvla_{stage}"], "policy.mask_unforeseen_drop_n")
+            assert got == (None if mask is None else f"{mask:g}")
+        assert _flag(by[f"eval/dp/{cond}"], "policy.replan_on_drop_n") is None
     assert r.end_on_success == fm.VALIDATED_END_ON_SUCCESS == ("wb",)
     assert "--end-on-success" in by["demos/wb"].cmd and "--end-on-success" not in by["demos/pb"].cmd
     # a flag replaces the validated value of the families it names only; "none" turns demo ending off

@@ -65,8 +65,9 @@ VALIDATED_END_ON_SUCCESS: tuple[str, ...] = ("wb",)
 VALIDATED_N_ACTION_STEPS: dict[str, int] = {}
 # --policy.chunk_blend at evaluation (actions over which a replan's chunk is cross-faded in; not in it: off).
 # Validation (stop 26): OW 28 → 54 (5) → 80 % (10), PI 32 → 40 (5) / 42 % (10), WB 96 → 94 % (5) with the
-# force error 8.6 → 6.3 %; PB 8 → 0 % (5: no latch), so PB stays off.
-VALIDATED_CHUNK_BLEND: dict[str, int] = {"ow": 10, "pi": 10, "wb": 5}
+# force error 8.6 → 6.3 %; PB 8 → 0 % (5: no latch), so PB stays off. Stop 27: OW 88 % at 15 (the largest for
+# 20-step chunks at 5 actions per inference), WB 92 % at 10 (not higher than 5's 94 %).
+VALIDATED_CHUNK_BLEND: dict[str, int] = {"ow": 15, "pi": 10, "wb": 5}
 # --policy.replan_on_drop_n at evaluation (N: a force drop that shows empties the queue and replans; not in
 # it: off). Only the methods that see the wrench get it (π0 without force must not be scheduled by force).
 # Training: --policy.mask_unforeseen_drop_n (N) per family, for the same variants. Validation (stop 27, PB,
