@@ -58,4 +58,4 @@ def test_policy_cross_fades_each_replan_and_resets_between_episodes(monkeypatch)
     x = actions[4:, 0, 0]
     assert torch.allclose(x, torch.tensor([1 / 3, 2 / 3, 1.0, 1.0]))
     policy.reset()
-    assert policy._crossfade.previous is None
+    assert policy._queue.crossfade.previous is None

@@ -97,14 +97,14 @@ def test_select_action_queue_reset_and_full_chunk(data):
     assert post(chunk).shape == (1, T, 13)
     policy.reset()
     first = policy.select_action(batch)
-    assert first.shape == (1, 13) and len(policy._action_queue) == 2
+    assert first.shape == (1, 13) and len(policy._queue) == 2
     policy.select_action(batch)
     policy.select_action(batch)
-    assert len(policy._action_queue) == 0
+    assert len(policy._queue) == 0
     policy.select_action(batch)
-    assert len(policy._action_queue) == 2
+    assert len(policy._queue) == 2
     policy.reset()
-    assert len(policy._action_queue) == 0
+    assert len(policy._queue) == 0
 
 
 def test_stage2_init_from_stage1_is_exact(tmp_path, data):

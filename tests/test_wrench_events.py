@@ -93,11 +93,12 @@ def test_processor_step_names_missing_state_entries_and_needs_names_for_the_mask
 def test_replan_trigger_fires_on_the_rising_edge_only():
     trig = DropReplanTrigger(4.0)
     seq = [0.0, 1.0, 6.0, 9.0, 3.0, 5.0]
-    assert [trig(torch.tensor([v])) for v in seq] == [False, False, True, False, False, True]
+    assert [trig(torch.tensor([v])).item() for v in seq] == [False, False, True, False, False, True]
     trig.reset()
-    assert trig(torch.tensor([6.0]))
-    assert trig(torch.tensor([6.0, 0.0]))  # a new batch size starts from "below"
-    assert not trig(torch.tensor([6.0, 0.0]))
+    assert trig(torch.tensor([6.0])).tolist() == [True]
+    assert trig(torch.tensor([6.0, 0.0])).tolist() == [True, False]  # a new batch size starts from "below"
+    assert trig(torch.tensor([6.0, 0.0])).tolist() == [False, False]
+    assert trig(torch.tensor([6.0, 5.0])).tolist() == [False, True]  # each row its own edge
     with pytest.raises(ValueError, match="threshold_n > 0"):
         DropReplanTrigger(0.0)
 

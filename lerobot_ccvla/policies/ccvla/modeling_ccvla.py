@@ -62,8 +62,8 @@ from torch import Tensor, nn
 
 from lerobot_ccvla import schema
 from lerobot_ccvla.policies.ccvla.checkpoint_report import LoadReport, quiet_root_records_from
-from lerobot_ccvla.policies.ccvla.chunk_blending import ChunkCrossfade
 from lerobot_ccvla.policies.ccvla.chunk_coherence import CoherentChunkSelector, repeat_batch
+from lerobot_ccvla.policies.ccvla.chunk_queue import ChunkQueue
 from lerobot_ccvla.policies.ccvla.chunk_smoothing import smooth_chunk
 from lerobot_ccvla.policies.ccvla.configuration_ccvla import OBS_WRENCH_DROP, OBS_WRENCH_HISTORY, CCVLAConfig
 from lerobot_ccvla.policies.ccvla.force_encoder import ForceHistoryEncoder, RealTimeForceMapper
@@ -522,35 +522,39 @@ class CCVLAPolicy(PI0Policy):
     def reset(self) -> None:
         super().reset()
         self._coherence = CoherentChunkSelector()
-        self._crossfade = ChunkCrossfade(self.config.chunk_blend) if self.config.chunk_blend else None
+        self._queue = ChunkQueue(self.config.n_action_steps, self.config.chunk_blend)
         drop_n = self.config.replan_on_drop_n
         self._drop_trigger = DropReplanTrigger(drop_n) if drop_n else None
-        self._executed = 0  # actions run since the last refill (the cross-fade's shift)
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor]) -> Tensor:
-        """pi0's queue of ``n_action_steps`` actions; with ``coherent_samples`` K > 1 each refill samples K
-        chunks and queues the one most coherent with the previous chunk (:mod:`.chunk_coherence`); with
-        ``chunk_blend`` m > 0 the refill's first m actions are cross-faded with the previous plan
-        (:mod:`.chunk_blending`); with ``replan_on_drop_n`` > 0 a sudden force drop empties the queue first
-        (:mod:`.wrench_events`)."""
-        if self._drop_trigger is not None and self._drop_trigger(self._wrench_drop(batch)):
-            self._action_queue.clear()
-        k, n = self.config.coherent_samples, self.config.n_action_steps
-        if len(self._action_queue) > 0 or (k <= 1 and self._crossfade is None):
-            self._executed += 1
-            return super().select_action(batch)
+        """The next action ``(B, 13)`` (normalised) from a queue of ``n_action_steps`` (:mod:`.chunk_queue`).
+
+        As pi0's queue, refilled when empty; with ``coherent_samples`` K > 1 each refill samples K chunks and
+        queues the one most coherent with the previous chunk (:mod:`.chunk_coherence`); with ``chunk_blend``
+        m > 0 a refill's first m actions are cross-faded with the previous plan (:mod:`.chunk_blending`); with
+        ``replan_on_drop_n`` > 0 a row whose force drops suddenly replans at once (:mod:`.wrench_events`),
+        the batch's other rows keep their plans.
+        """
+        if self._rtc_enabled():
+            raise ValueError("RTC is not supported by select_action; use predict_action_chunk with it")
         self.eval()
-        if k > 1:
-            chunks = self.predict_action_chunk(repeat_batch(batch, k))
-            chunk = self._coherence.select(chunks.view(-1, k, *chunks.shape[1:]), n)
-        else:
-            chunk = self.predict_action_chunk(batch)
-        if self._crossfade is not None:
-            chunk = self._crossfade(chunk, self._executed)
-        self._action_queue.extend(chunk[:, :n].transpose(0, 1))
-        self._executed = 1
-        return self._action_queue.popleft()
+        fired = None
+        if self._drop_trigger is not None:
+            fired = self._drop_trigger(self._wrench_drop(batch))
+        if len(self._queue) == 0:
+            self._queue.refill(self._sample_chunk(batch))
+        elif fired is not None and bool(fired.any()):
+            self._queue.refill(self._sample_chunk(batch), rows=fired)
+        return self._queue.pop()
+
+    def _sample_chunk(self, batch: dict[str, Tensor]) -> Tensor:
+        """A chunk ``(B, T, 13)`` per row; with ``coherent_samples`` K > 1 the most coherent of K samples."""
+        k = self.config.coherent_samples
+        if k <= 1:
+            return self.predict_action_chunk(batch)
+        chunks = self.predict_action_chunk(repeat_batch(batch, k))
+        return self._coherence.select(chunks.view(-1, k, *chunks.shape[1:]), self.config.n_action_steps)
 
     @staticmethod
     def _wrench_drop(batch: dict[str, Tensor]) -> Tensor:

@@ -95,11 +95,12 @@ class DropReplanTrigger:
     def reset(self) -> None:
         self._above = None
 
-    def __call__(self, drop: Tensor) -> bool:
-        """``drop`` ``(B,)`` N; True when any element crossed the threshold since the previous call."""
+    def __call__(self, drop: Tensor) -> Tensor:
+        """``drop`` ``(B,)`` N; returns ``(B,)`` bool: the rows that crossed the threshold since the previous
+        call (a new batch size starts from "below")."""
         above = drop.reshape(-1) > self.threshold_n
         prev = self._above
         if prev is None or prev.shape != above.shape:
             prev = torch.zeros_like(above)
         self._above = above
-        return bool((above & ~prev.to(above.device)).any())
+        return above & ~prev.to(above.device)

@@ -20,7 +20,7 @@ from lerobot.policies.rtc.modeling_rtc import RTCProcessor
 from lerobot.utils.constants import OBS_LANGUAGE_TOKENS
 from torch import Tensor, nn
 
-from lerobot_ccvla.policies.ccvla.chunk_blending import ChunkCrossfade
+from lerobot_ccvla.policies.ccvla.chunk_queue import ChunkQueue
 from lerobot_ccvla.policies.ccvla.chunk_smoothing import smooth_chunk
 from lerobot_ccvla.policies.ccvla.presets import PRESETS, build_backbone
 from lerobot_ccvla.policies.ccvla_pi05.configuration_ccvla_pi05 import CCVLAPi05Config
@@ -78,19 +78,18 @@ class CCVLAPi05Policy(PI05Policy):
 
     def reset(self) -> None:
         super().reset()
-        self._crossfade = ChunkCrossfade(self.config.chunk_blend) if self.config.chunk_blend else None
+        self._queue = ChunkQueue(self.config.n_action_steps, self.config.chunk_blend)
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor]) -> Tensor:
-        """π0.5's queue of ``n_action_steps`` actions; with ``chunk_blend`` m > 0 each refill's first m
-        actions are cross-faded with the previous plan (``lerobot_ccvla.policies.ccvla.chunk_blending``)."""
-        if self._crossfade is None or len(self._action_queue) > 0:
-            return super().select_action(batch)
+        """π0.5's queue of ``n_action_steps`` actions (``lerobot_ccvla.policies.ccvla.chunk_queue``); with
+        ``chunk_blend`` m > 0 each refill's first m actions are cross-faded with the previous plan."""
+        if self._rtc_enabled():
+            raise ValueError("RTC is not supported by select_action; use predict_action_chunk with it")
         self.eval()
-        n = self.config.n_action_steps
-        chunk = self._crossfade(self.predict_action_chunk(batch), n)
-        self._action_queue.extend(chunk[:, :n].transpose(0, 1))
-        return self._action_queue.popleft()
+        if len(self._queue) == 0:
+            self._queue.refill(self.predict_action_chunk(batch))
+        return self._queue.pop()
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
