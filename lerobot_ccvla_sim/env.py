@@ -47,8 +47,9 @@ ACTION_HIGH = np.array(
 def episode_trace(profiles: dict[str, list], protective_stop: bool) -> dict[str, Any]:
     """One episode's force profile from the session's 100 Hz ``profiles``: ``t`` (s since the reset), the
     measured z force low-passed by VG-ACC's filter (what the protective stop watches) ``fz`` and the demanded
-    ``fz_d`` (N, base frame; + = the surface pushing up on the tool), rounded to 0.01 s / 0.1 N, and whether
-    the episode ended in a protective stop (at its last sample)."""
+    ``fz_d`` (N, base frame; + = the surface pushing up on the tool), rounded to 0.01 s / 0.1 N, the measured
+    TCP position ``tcp`` (m, base frame, [x, y, z] per sample, rounded to 0.1 mm: where a search went), and
+    whether the episode ended in a protective stop (at its last sample)."""
     t = np.asarray(profiles["t"], dtype=float)
     fz = np.asarray([w[2] for w in profiles["wrench_filtered"]], dtype=float)
     fz_d = np.asarray([w[2] for w in profiles["wrench_d"]], dtype=float)
@@ -57,6 +58,7 @@ def episode_trace(profiles: dict[str, list], protective_stop: bool) -> dict[str,
         "t": np.round(t - t0, 2).tolist(),
         "fz": np.round(fz, 1).tolist(),
         "fz_d": np.round(fz_d, 1).tolist(),
+        "tcp": np.round(np.asarray(profiles["tcp"], dtype=float).reshape(-1, 3), 4).tolist(),
         "protective_stop": bool(protective_stop),
     }
 

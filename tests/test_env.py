@@ -203,6 +203,7 @@ def test_trace_path_writes_each_episodes_100hz_force_profile(tmp_path):
             if terminated:
                 break
         logged = np.array([w[2] for w in inner.session.profiles["wrench_filtered"]])
+        logged_tcp = np.array(inner.session.profiles["tcp"])
         env.reset(seed=1001)  # the first episode ends here (logged at reset when it did not terminate)
         env.step(inner.session.hold_action())
     finally:
@@ -213,6 +214,10 @@ def test_trace_path_writes_each_episodes_100hz_force_profile(tmp_path):
     assert len(first["t"]) == len(first["fz"]) == len(first["fz_d"]) == len(logged) == steps * 10
     np.testing.assert_allclose(np.diff(first["t"]), 0.01, atol=0.006)
     np.testing.assert_allclose(first["fz"], logged, atol=0.051)
+    tcp = np.array(first["tcp"])
+    assert tcp.shape == (steps * 10, 3)
+    np.testing.assert_allclose(tcp, logged_tcp, atol=0.00006)
+    assert tcp[:, 2].max() - tcp[:, 2].min() > 0.02  # the tool went down to the cap and back
     assert max(abs(f) for f in first["fz"]) > 10.0  # the press shows
     assert first["protective_stop"] is False
     assert len(rows[1]["fz"]) == 10
