@@ -44,23 +44,33 @@ class CoherentChunkSelector:
     def reset(self) -> None:
         self.previous = None
 
-    def select(self, candidates: Tensor, shift: int) -> Tensor:
-        """``candidates`` (B, K, T, D) normalised chunks; ``shift`` actions were executed since the previous
-        pick (``n_action_steps``). Returns the picked chunks (B, T, D)."""
+    def select(self, candidates: Tensor, shift: int | Tensor, rows: Tensor | None = None) -> Tensor:
+        """``candidates`` (B, K, T, D) normalised chunks; ``shift`` (int or ``(B,)``) actions each row
+        executed since its previous pick (``n_action_steps``; fewer after an early replan); ``rows`` ``(B,)``
+        bool when only some rows replan: the others keep their remembered pick. Returns the picks."""
         if candidates.ndim != 4:
             raise ValueError(f"expected (B, K, T, D) candidates, got {tuple(candidates.shape)}")
-        b, k, t, _ = candidates.shape
+        b, k, t, d = candidates.shape
         prev = self.previous
         if prev is not None and (prev.shape[0] != b or prev.shape[1] != t):
             prev = None  # another batch size or chunk length: start over
-        overlap = t - shift
-        if prev is not None and overlap > 0:
-            target = prev[:, shift:].unsqueeze(1)  # (B, 1, overlap, D)
-            cost = (candidates[:, :, :overlap] - target).pow(2).mean(dim=(2, 3))  # (B, K)
-        else:
-            flat = candidates.reshape(b, k, -1)
-            cost = torch.cdist(flat, flat).sum(dim=2)  # (B, K): total distance to the other samples
+        flat = candidates.reshape(b, k, -1)
+        cost = torch.cdist(flat, flat).sum(dim=2)  # (B, K): total distance to the other samples (the medoid)
+        if prev is not None:
+            shift = torch.as_tensor(shift, device=candidates.device, dtype=torch.long).expand(b)
+            steps = torch.arange(t, device=candidates.device)
+            idx = shift.view(b, 1) + steps.view(1, t)  # (B, T): the previous plan's step for each new step
+            valid = (idx < t).to(candidates.dtype)  # the overlap: the previous plan's unexecuted part
+            planned = prev.gather(1, idx.clamp(max=t - 1).unsqueeze(-1).expand(b, t, d)).unsqueeze(1)
+            sq = (candidates - planned).pow(2).mean(dim=3)  # (B, K, T)
+            n = valid.sum(dim=1)  # (B,)
+            coherent = (sq * valid.unsqueeze(1)).sum(dim=2) / n.clamp_min(1).unsqueeze(1)
+            cost = torch.where((n > 0).unsqueeze(1), coherent, cost)
         pick = cost.argmin(dim=1)
         chosen = candidates[torch.arange(b, device=candidates.device), pick]
-        self.previous = chosen
+        if rows is None or self.previous is None or self.previous.shape != chosen.shape:
+            self.previous = chosen
+        else:
+            keep = ~rows.to(device=chosen.device, dtype=torch.bool)
+            self.previous = torch.where(keep.view(b, 1, 1), self.previous, chosen)
         return chosen

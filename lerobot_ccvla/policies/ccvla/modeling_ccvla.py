@@ -545,16 +545,19 @@ class CCVLAPolicy(PI0Policy):
         if len(self._queue) == 0:
             self._queue.refill(self._sample_chunk(batch))
         elif fired is not None and bool(fired.any()):
-            self._queue.refill(self._sample_chunk(batch), rows=fired)
+            self._queue.refill(self._sample_chunk(batch, rows=fired), rows=fired)
         return self._queue.pop()
 
-    def _sample_chunk(self, batch: dict[str, Tensor]) -> Tensor:
-        """A chunk ``(B, T, 13)`` per row; with ``coherent_samples`` K > 1 the most coherent of K samples."""
+    def _sample_chunk(self, batch: dict[str, Tensor], rows: Tensor | None = None) -> Tensor:
+        """A chunk ``(B, T, 13)`` per row; with ``coherent_samples`` K > 1 the most coherent of K samples
+        (``rows``: only those rows replan early, the others' coherence reference stays)."""
         k = self.config.coherent_samples
         if k <= 1:
             return self.predict_action_chunk(batch)
         chunks = self.predict_action_chunk(repeat_batch(batch, k))
-        return self._coherence.select(chunks.view(-1, k, *chunks.shape[1:]), self.config.n_action_steps)
+        executed = self._queue.executed
+        shift = self.config.n_action_steps if executed is None else executed
+        return self._coherence.select(chunks.view(-1, k, *chunks.shape[1:]), shift, rows=rows)
 
     @staticmethod
     def _wrench_drop(batch: dict[str, Tensor]) -> Tensor:
