@@ -78,10 +78,10 @@ def find_search(t: np.ndarray, xyz: np.ndarray) -> Search | None:
     )
 
 
-def read_traces(path: str | Path) -> list[dict]:
+def read_tcp_traces(path: str | Path) -> list[dict]:
     """The episodes of an ``--env.trace_path`` file; each needs ``t`` and ``tcp`` (traces written since the
     TCP was added to them)."""
-    rows = [json.loads(line) for line in Path(path).read_text(encoding="utf-8").splitlines() if line.strip()]
+    rows = read_metrics(path)  # any JSONL: one episode per line
     for k, r in enumerate(rows):
         if "tcp" not in r:
             raise ValueError(
@@ -120,11 +120,15 @@ def demonstration_searches(root: str | Path) -> list[Search]:
 def _summary(label: str, searches: list[Search]) -> str:
     if not searches:
         return f"{label}: no search found"
-    q = lambda xs: f"{median(xs):.1f} [{np.percentile(xs, 10):.1f}–{np.percentile(xs, 90):.1f}]"  # noqa: E731
+
+    def spread(xs: list[float]) -> str:
+        return f"{median(xs):.1f} [{np.percentile(xs, 10):.1f}–{np.percentile(xs, 90):.1f}]"
+
     return (
-        f"{label}, {len(searches)} searches, median [10th–90th percentile]: duration "
-        f"{q([s.duration_s for s in searches])} s, speed {q([s.speed_mm_s for s in searches])} mm/s, "
-        f"excursion {q([s.excursion_mm for s in searches])} mm"
+        f"{label}, {len(searches)} searches, median [10th–90th percentile]: "
+        f"duration {spread([s.duration_s for s in searches])} s, "
+        f"speed {spread([s.speed_mm_s for s in searches])} mm/s, "
+        f"excursion {spread([s.excursion_mm for s in searches])} mm"
     )
 
 
@@ -160,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("give --trace and/or --dataset")
     episodes: list[tuple[str, Search]] = []
     if args.trace is not None:
-        traces = read_traces(args.trace)
+        traces = read_tcp_traces(args.trace)
         metrics = None
         if args.metrics is not None:
             metrics = read_metrics(args.metrics)
