@@ -19,7 +19,9 @@ Feature layout
 --------------
 ``observation.state`` = ``tcp.{x,y,z,rx,ry,rz}``, ``gripper.width``, ``wrench.{fx..tz}`` (filtered
 current wrench), then ``wrench_history.{k}.{fx..tz}`` for k = 0 (oldest) … h−1, each entry the block
-mean of the 500 Hz wrench over one history period. ``action`` = ``tcp.*`` target pose,
+mean of the 500 Hz wrench over one history period, then, only when the robot records it (``tcp_history``),
+``tcp_history.{k}.{x,y,z}``: the measured TCP position (m, base frame) at the end of the same h blocks, so
+block k of both histories covers the same interval. ``action`` = ``tcp.*`` target pose,
 ``gripper.width``, ``wrench.*`` desired contact wrench. Consumers split the state **by name** (the policy's
 ``ccvla_split_state`` processor step, with :func:`state_names`), never by position guesses.
 """
@@ -33,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 AXES = ("fx", "fy", "fz", "tx", "ty", "tz")
+POSITION_AXES = ("x", "y", "z")
 POSE_NAMES: tuple[str, ...] = ("tcp.x", "tcp.y", "tcp.z", "tcp.rx", "tcp.ry", "tcp.rz")
 GRIPPER_NAME = "gripper.width"
 WRENCH_NAMES: tuple[str, ...] = tuple(f"wrench.{a}" for a in AXES)
@@ -68,9 +71,40 @@ def wrench_history_names(history_len: int = DEFAULT_HISTORY_LEN) -> tuple[str, .
     return tuple(f"wrench_history.{k}.{a}" for k in range(history_len) for a in AXES)
 
 
-def state_names(history_len: int = DEFAULT_HISTORY_LEN) -> tuple[str, ...]:
-    """All names of ``observation.state``: 13 proprio entries then ``6·history_len`` history entries."""
-    return (*PROPRIO_NAMES, *wrench_history_names(history_len))
+def tcp_history_names(history_len: int = DEFAULT_HISTORY_LEN) -> tuple[str, ...]:
+    """Names of the flattened TCP-position history, oldest (k = 0) first, 3 per entry (m, base frame)."""
+    if history_len < 1:
+        raise ValueError(f"history_len must be >= 1, got {history_len}")
+    return tuple(f"tcp_history.{k}.{a}" for k in range(history_len) for a in POSITION_AXES)
+
+
+def state_names(history_len: int = DEFAULT_HISTORY_LEN, tcp_history: bool = False) -> tuple[str, ...]:
+    """All names of ``observation.state``: 13 proprio entries, ``6·history_len`` wrench-history entries and,
+    with ``tcp_history``, ``3·history_len`` TCP-position-history entries."""
+    tcp = tcp_history_names(history_len) if tcp_history else ()
+    return (*PROPRIO_NAMES, *wrench_history_names(history_len), *tcp)
+
+
+def has_tcp_history(names: Sequence[str]) -> bool:
+    """Whether state ``names`` carry a TCP-position history (``tcp_history.*``)."""
+    return any(str(n).startswith("tcp_history.") for n in names)
+
+
+def tcp_history_indices(names: Sequence[str], history_len: int) -> np.ndarray:
+    """Indices ``(3h,)`` of ``tcp_history.{k}.{x,y,z}`` in ``names`` (oldest first); ``ValueError`` names the
+    missing entries and how to record them."""
+    pos = {str(n): i for i, n in enumerate(names)}
+    wanted = tcp_history_names(history_len)
+    missing = [n for n in wanted if n not in pos]
+    if missing:
+        shown = ", ".join(missing[:6]) + (" …" if len(missing) > 6 else "")
+        raise ValueError(
+            f"observation.state lacks {len(missing)} of the {len(wanted)} TCP-history entries "
+            f"(missing: {shown}). Record the dataset with the TCP history "
+            "(ccvla-generate-demos --tcp-history, or lerobot-record --robot.tcp_history=true), "
+            "or train without --policy.tcp_history."
+        )
+    return np.array([pos[n] for n in wanted], dtype=np.int64)
 
 
 def history_len_from_names(names: Sequence[str]) -> int:

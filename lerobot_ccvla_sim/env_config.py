@@ -16,9 +16,10 @@ from lerobot_ccvla.control.vgacc import CONTROLLER_MODES
 GYM_NAMESPACE = "lerobot_ccvla_sim"
 
 
-def check_policy_rates(policy_path: str | None, env_contract: dict) -> None:
+def check_policy_rates(policy_path: str | None, env_contract: dict, tcp_history: bool | None = None) -> None:
     """Raise ``ValueError`` when the ccvla checkpoint at ``policy_path`` (a local folder with config.json) was
-    trained at another fps, history length or history period than ``env_contract``; other policies, Hub ids
+    trained at another fps, history length or history period than ``env_contract``, or (``tcp_history`` not
+    None) on states with or without the TCP history when the env's are the other way; other policies, Hub ids
     and rates the dataset did not record are not checked."""
     if not policy_path:
         return
@@ -30,6 +31,14 @@ def check_policy_rates(policy_path: str | None, env_contract: dict) -> None:
         return
     trained = {"fps": cfg.get("dataset_fps"), "history_len": cfg.get("history_len"),
                "history_period_s": cfg.get("history_period_s")}  # fmt: skip
+    names = cfg.get("state_feature_names")
+    if tcp_history is not None and names and schema.has_tcp_history(names) != tcp_history:
+        trained_tcp = schema.has_tcp_history(names)
+        raise ValueError(
+            f"the policy at {policy_path} was trained on states {'with' if trained_tcp else 'without'} the "
+            f"TCP history (tcp_history.*) but the env's have {'it' if tcp_history else 'none'}; evaluate "
+            f"with --env.tcp_history={str(trained_tcp).lower()}"
+        )
     bad = schema.contract_mismatch(trained, env_contract)
     if bad:
         flags = " ".join(f"--env.{k}={trained[k]}" for k in bad)
@@ -53,6 +62,7 @@ class CCVLASimEnvConfig(EnvConfig):
     image_size: int = 96  # square camera resolution (pixels) of observation.images.{front,wrist}
     history_len: int = schema.DEFAULT_HISTORY_LEN  # wrench-history entries in observation.state
     history_period_s: float = schema.DEFAULT_HISTORY_PERIOD_S  # length of one wrench-history block mean (s)
+    tcp_history: bool = False  # add tcp_history.{k}.{x,y,z} (TCP position at each block's end) to the state
     controller_mode: str = "variable"  # VG-ACC mode: variable, fixed_low, fixed_high, position
     ft_noise_std: float = 0.0  # Gaussian F/T sensor noise (N; torques get a tenth, N·m)
     # Hidden per-episode physics: "none" (today's conditions) or "hidden" (latch depth/force, socket offset,
@@ -81,7 +91,7 @@ class CCVLASimEnvConfig(EnvConfig):
                 f"controller_mode must be one of {CONTROLLER_MODES}, got {self.controller_mode!r}"
             )
         self._check_policy_rates()
-        n_state = len(schema.state_names(self.history_len))
+        n_state = len(schema.state_names(self.history_len, self.tcp_history))
         img = (self.image_size, self.image_size, 3)
         self.features = {
             ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(schema.ACTION_DIM,)),
@@ -110,7 +120,7 @@ class CCVLASimEnvConfig(EnvConfig):
             path = parser.get_path_arg("policy")
         except Exception:  # not under a lerobot CLI
             return
-        check_policy_rates(path, self.rate_contract())
+        check_policy_rates(path, self.rate_contract(), self.tcp_history)
 
     @property
     def package_name(self) -> str:
@@ -123,6 +133,7 @@ class CCVLASimEnvConfig(EnvConfig):
             "fps": self.fps,
             "history_len": self.history_len,
             "history_period_s": self.history_period_s,
+            "tcp_history": self.tcp_history,
             "controller_mode": self.controller_mode,
             "ft_noise_std": self.ft_noise_std,
             "physics_variation": self.physics_variation,

@@ -619,6 +619,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--history-period-s", type=float, default=None, help="one wrench-history block mean (s; default 0.1)"
     )
+    ap.add_argument(
+        "--tcp-history",
+        action="store_true",
+        help="also record tcp_history.{k}.{x,y,z}, the TCP position at each history block's end "
+        "(--robot.tcp_history=true)",
+    )
     ap.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     tk = ap.add_argument_group(
         "takeover recording (HG-DAgger-style)",
@@ -654,6 +660,8 @@ def main(argv: list[str] | None = None) -> int:
         extra["history_period_s"] = args.history_period_s
     if args.physics_variation != "none":
         extra["physics_variation"] = args.physics_variation
+    if args.tcp_history:
+        extra["tcp_history"] = True
     takeover = None
     if args.takeover_policy is not None:
         from lerobot_ccvla_sim.takeover import TakeoverConfig

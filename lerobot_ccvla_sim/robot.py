@@ -105,6 +105,7 @@ class CCVLAUR5eSimConfig(RobotConfig):
     image_size: int = 96  # square camera images (pixels) of observation.images.{front,wrist}
     history_len: int = schema.DEFAULT_HISTORY_LEN  # h: wrench-history entries in observation.state
     history_period_s: float = schema.DEFAULT_HISTORY_PERIOD_S  # one history block mean (s)
+    tcp_history: bool = False  # also record tcp_history.{k}.{x,y,z}: the TCP position at each block's end (m)
     controller_mode: str = (
         "variable"  # VG-ACC mode of plain actions: variable, fixed_low, fixed_high, position
     )
@@ -172,7 +173,7 @@ class CCVLAUR5eSim(Robot):
     def __init__(self, config: CCVLAUR5eSimConfig) -> None:
         super().__init__(config)
         self.config = config
-        self.state_names = schema.state_names(config.history_len)
+        self.state_names = schema.state_names(config.history_len, config.tcp_history)
         s = config.image_size
         self.cameras = {cam: SimCamera(cam, s, s, config.fps) for cam in schema.CAMERA_NAMES}
         self.session: SimSession | None = None
@@ -238,6 +239,7 @@ class CCVLAUR5eSim(Robot):
             fps=c.fps,
             history_len=c.history_len,
             history_period_s=c.history_period_s,
+            tcp_history=c.tcp_history,
             sim=SimConfig(image_size=c.image_size, ft_noise_std=c.ft_noise_std, seed=c.seed),
             controller=VGACCConfig(mode=c.controller_mode),
         )

@@ -17,7 +17,9 @@ noise, reseeded at every reset). The same seed reproduces all three; none is a f
 
 Observation vector (``agent_pos`` / ``observation.state``, see :mod:`lerobot_ccvla.schema`): TCP pose
 (base frame, rotvec relative to tool-down), gripper width, the controller's filtered wrench, and the wrench
-history as block means of the 500 Hz measured wrench over each history period, oldest first.
+history as block means of the 500 Hz measured wrench over each history period, oldest first; with
+``SessionConfig.tcp_history`` also the measured TCP position at the end of each of those blocks, oldest first
+(the motion that goes with the force history: where a search has been, how far a press has travelled).
 
 Faults. The controller is the safety layer (see ``lerobot_ccvla.control.vgacc``, "Faults"): it gets every F/T
 reading as delivered, with its age, and holds its reference on a bad one. What the session *records* — the
@@ -55,6 +57,7 @@ class SessionConfig:
     fps: int = schema.DEFAULT_FPS  # policy / dataset rate (Hz); one action lasts 1/fps s
     history_len: int = schema.DEFAULT_HISTORY_LEN  # h: number of wrench-history entries in the state
     history_period_s: float = schema.DEFAULT_HISTORY_PERIOD_S  # length of one history block mean (s)
+    tcp_history: bool = False  # also put the TCP position at the end of each history block in the state
     render: bool = True  # render the cameras when an observation is requested
     log_profiles: bool = False  # keep 100 Hz force/stiffness profiles for plots and metrics
     sim: SimConfig = field(default_factory=SimConfig)  # the MuJoCo core
@@ -113,8 +116,9 @@ class SimSession:
         self.dt = self.sim.dt
         self._ticks_per_block = max(1, round(self.config.history_period_s / self.dt))
         self._ticks_per_s = round(1.0 / self.dt)
-        self.state_names = schema.state_names(self.config.history_len)
+        self.state_names = schema.state_names(self.config.history_len, self.config.tcp_history)
         self._history = np.zeros((self.config.history_len, 6))
+        self._tcp_history = np.zeros((self.config.history_len, 3))
         self._block_sum = [0.0] * 6
         self._block_n = 0
         self._output = None
@@ -145,6 +149,7 @@ class SimSession:
             ft.add_fault(f)
         w = self.sim.wrench()
         self._history[:] = w
+        self._tcp_history[:] = pos
         self._block_sum = [0.0] * 6
         self._block_n = 0
         self._last_wrench = w.tolist()
@@ -192,6 +197,8 @@ class SimSession:
         advance, servo, ft = ctrl.advance, sim.servo, sim._ft
         mj_step, model = mujoco.mj_step, sim.model
         hist_every = self._ticks_per_block
+        tcp_hist = self._tcp_history if self.config.tcp_history else None
+        site_xpos, tcp_site = sim.data.site_xpos, sim._tcp
         log_every = max(1, round(0.01 / self.dt)) if self.config.log_profiles else 0
         dt = self.dt
         data = sim.data
@@ -234,6 +241,9 @@ class SimSession:
                                      bs4 / block_n, bs5 / block_n)  # fmt: skip
                 bs0 = bs1 = bs2 = bs3 = bs4 = bs5 = 0.0
                 block_n = 0
+                if tcp_hist is not None:
+                    tcp_hist[:-1] = tcp_hist[1:]
+                    tcp_hist[-1] = site_xpos[tcp_site]
             if f2 > peak * peak:
                 peak = math.sqrt(f2)
             fw = ctrl.filtered_wrench
@@ -290,19 +300,22 @@ class SimSession:
         return np.array(self.controller.filtered_wrench)
 
     def state_vector(self) -> np.ndarray:
-        """(13 + 6h,) float32 ``observation.state`` in the order of :attr:`state_names`."""
-        return np.concatenate(
-            [
-                self.tcp_pose_vector(),
-                [self.sim.gripper_width()],
-                self.current_wrench(),
-                self._history.reshape(-1),
-            ]
-        ).astype(np.float32)
+        """(13 + 6h [+ 3h],) float32 ``observation.state`` in the order of :attr:`state_names`."""
+        parts = [self.tcp_pose_vector(), [self.sim.gripper_width()], self.current_wrench()]
+        parts.append(self._history.reshape(-1))
+        if self.config.tcp_history:
+            parts.append(self._tcp_history.reshape(-1))
+        return np.concatenate(parts).astype(np.float32)
 
     def wrench_history(self) -> np.ndarray:
         """(h, 6) block-mean wrench history, oldest first."""
         return self._history.copy()
+
+    def tcp_history(self) -> np.ndarray:
+        """(h, 3) measured TCP position (m, base frame) at the end of each history block, oldest first
+        (updated only with ``SessionConfig.tcp_history``; without it every
+        entry stays at the reset position)."""
+        return self._tcp_history.copy()
 
     def observation(self) -> dict:
         """``{"pixels": {"front", "wrist"}, "agent_pos"}`` as the gym env and the robot emit them."""

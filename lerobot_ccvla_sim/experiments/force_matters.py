@@ -34,6 +34,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from lerobot_ccvla.policies.ccvla.configuration_ccvla import VARIANTS
 from lerobot_ccvla_sim.experiments.pipeline import Step, StepFailed, console_script, describe, run_steps
 from lerobot_ccvla_sim.experiments.results import discover, format_table
 
@@ -116,6 +117,7 @@ class Recipe:
     num_workers: int = 1
     history_len: int = 10  # wrench-history entries (dataset, policy, env)
     history_period_s: float = 0.1  # one history block mean (s): 10 × 0.1 s = the last second
+    tcp_history: bool = False  # record the TCP history; the variants with a history encoder read it
     wrench_label_lead: int = 0  # frames the wrench targets lead the pose targets (--policy.wrench_label_lead)
     relative_wrench: bool = False  # --policy.relative_wrench for the variants that see the wrench (not π0)
     # family → --policy.mask_unforeseen_drop_n (N) of its trainings of those variants (not in it: off)
@@ -140,6 +142,7 @@ def demo_step(work: Path, fam_id: str, fam: Family, r: Recipe) -> Step:
             "--overwrite",
             "--no-progress",
             *(["--end-on-success"] if fam_id in r.end_on_success else []),
+            *(["--tcp-history"] if r.tcp_history else []),
         ],
         out_dir=root,
         estimate_s=fam.demos * DEMO_S_PER_EPISODE[fam_id],
@@ -175,6 +178,7 @@ def ccvla_policy_args(
         f"--policy.relative_wrench={str(r.relative_wrench and variant != 'pi0').lower()}",
         # only when on, so the commands (and done markers) of runs without it stay as they were
         *([f"--policy.mask_unforeseen_drop_n={mask:g}"] if mask and variant != "pi0" else []),
+        *(["--policy.tcp_history=true"] if r.tcp_history and VARIANTS[variant][1] else []),
     ]
 
 
@@ -277,6 +281,7 @@ def eval_step(
             "--env.physics_variation=hidden",
             f"--env.history_len={r.history_len}",
             f"--env.history_period_s={r.history_period_s}",
+            *(["--env.tcp_history=true"] if r.tcp_history else []),
             f"--env.metrics_path={out / 'metrics.jsonl'}",
             *env,
             f"--eval.n_episodes={episodes}",
@@ -556,6 +561,12 @@ def main(argv: list[str] | None = None) -> int:
         "--history-period-s", type=float, default=d.history_period_s, help="one history block mean (s)"
     )
     ap.add_argument(
+        "--tcp-history",
+        action="store_true",
+        help="record the TCP-position history with the demonstrations; CC-VLA's history encoder reads it "
+        "beside the wrench (--policy.tcp_history), π0 does not",
+    )
+    ap.add_argument(
         "--wrench-label-lead",
         type=int,
         default=d.wrench_label_lead,
@@ -604,6 +615,7 @@ def main(argv: list[str] | None = None) -> int:
         stage2_steps=args.stage2_steps,
         history_len=args.history_len,
         history_period_s=args.history_period_s,
+        tcp_history=args.tcp_history,
         wrench_label_lead=args.wrench_label_lead,
         relative_wrench=args.relative_wrench,
         mask_unforeseen_drop={**VALIDATED_MASK_UNFORESEEN_DROP, **(args.mask_unforeseen_drop or {})},

@@ -28,6 +28,8 @@ from lerobot_ccvla.policies.ccvla.presets import resolve_preset_inputs
 
 # The (h, 6) wrench history written by the ccvla_split_state processor step, normalised.
 OBS_WRENCH_HISTORY = "observation.wrench_history"
+# (B, h, 3) TCP history as displacements from the current TCP position / tcp_history_scale_m, oldest first.
+OBS_TCP_HISTORY = "observation.tcp_history"
 # (B, 6) current wrench / action wrench std, written by ccvla_wrench_reference (--policy.relative_wrench).
 OBS_WRENCH_REFERENCE = "observation.wrench_reference"
 # (B,) N: how far the current force lies below the peak of its history, written by ccvla_wrench_events.
@@ -95,6 +97,10 @@ class CCVLAConfig(PI0Config):
 
     # Samples in the wrench history (must match the dataset's wrench_history.* names).
     history_len: int = schema.DEFAULT_HISTORY_LEN
+    # Also feed the TCP-position history (the state's tcp_history.* entries) to the history encoder.
+    tcp_history: bool = False
+    # Scale (m) of the TCP history's displacements from the current TCP position, before the encoder.
+    tcp_history_scale_m: float = 0.005
     # Samples per segment of the history encoder (history_len must be a multiple).
     force_patch_len: int = 2
     # Width of the history encoder's segment embeddings and force token.
@@ -225,7 +231,14 @@ class CCVLAConfig(PI0Config):
         for name in ("moe_balance_loss_weight", "moe_z_loss_weight", "wrench_loss_weight"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("force_scale_floor", "torque_scale_floor", "pose_scale_floor", "state_clip_sigma"):
+        if self.tcp_history and not VARIANTS[self.variant][1]:
+            raise ValueError(
+                f"tcp_history feeds the history encoder, which variant {self.variant!r} does not have; use "
+                f"a variant with it ({', '.join(v for v, f in VARIANTS.items() if f[1])}) or drop "
+                "--policy.tcp_history"
+            )
+        floors = ("force_scale_floor", "torque_scale_floor", "pose_scale_floor", "state_clip_sigma")
+        for name in (*floors, "tcp_history_scale_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.use_relative_actions:
@@ -289,6 +302,11 @@ class CCVLAConfig(PI0Config):
         return self.variant == "forcevla"
 
     @property
+    def history_channels(self) -> int:
+        """Channels per history sample the encoder reads: the wrench (6), plus the TCP displacement (3)."""
+        return 6 + (3 if self.tcp_history else 0)
+
+    @property
     def use_history_encoder(self) -> bool:
         """Whether the historical force-sequence encoder is part of the model."""
         return self.force_modules_enabled and VARIANTS[self.variant][1]
@@ -317,6 +335,8 @@ class CCVLAConfig(PI0Config):
         missing = [n for n in schema.state_names(self.history_len) if n not in have]
         if missing:
             raise ValueError(state_names_error(names, missing, self.history_len))
+        if self.tcp_history:
+            schema.tcp_history_indices(names, self.history_len)
 
     def rate_contract(self) -> dict[str, Any]:
         """The rates this policy was trained at (None where the dataset did not record them)."""

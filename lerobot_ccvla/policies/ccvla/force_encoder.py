@@ -15,7 +15,9 @@ Shapes and units
 * history: ``(B, h, 6)`` float, ordered **oldest first** (index 0 = oldest sample, ``h - 1`` =
   newest), axes ``fx, fy, fz, tx, ty, tz`` as in :mod:`lerobot_ccvla.schema`. Note that the paper
   writes ``F_t = {f_t, ..., f_{t-h+1}}`` newest first; we follow the dataset's ``wrench_history.{k}``
-  order (k = 0 oldest) instead, which is the same information.
+  order (k = 0 oldest) instead, which is the same information. With ``--policy.tcp_history`` the encoder
+  reads ``(B, h, 9)``: each sample's wrench, then the TCP's displacement from its current position at the
+  same instant (``in_channels=9``): the motion that goes with the force (where a search has been).
 * wrench: ``(B, 6)``.
 * Both take **normalised** wrenches (the policy's normaliser maps N and N·m to roughly unit scale,
   with a per-axis floor on the scale), not raw SI values: the modules have no scaling of their own.
@@ -66,10 +68,12 @@ def _check_finite(x: Tensor, what: str) -> None:
 
 
 class ForceHistoryEncoder(nn.Module):
-    """Encode a wrench history ``(B, h, 6)`` (oldest first) into one feature ``(B, out_dim)``.
+    """Encode a wrench history ``(B, h, C)`` (oldest first) into one feature ``(B, out_dim)``.
 
     Args:
         history_len: ``h``, samples in the history window.
+        in_channels: ``C``, channels per sample: 6 (the wrench fx..tz) or 9 (the wrench, then the TCP's
+            displacement x, y, z from its current position, ``--policy.tcp_history``).
         patch_len: ``P``, samples per segment; ``h`` must be a multiple of ``P``.
         embed_dim: width of the segment embeddings and the force token.
         out_dim: width of the returned feature.
@@ -84,6 +88,7 @@ class ForceHistoryEncoder(nn.Module):
         self,
         history_len: int = 10,
         patch_len: int = 2,
+        in_channels: int = WRENCH_DIM,
         embed_dim: int = 64,
         out_dim: int = 64,
         num_heads: int = 4,
@@ -100,6 +105,8 @@ class ForceHistoryEncoder(nn.Module):
                 f"history_len ({history_len}) must be a multiple of patch_len ({patch_len}) "
                 "to split the history into contiguous segments"
             )
+        if in_channels < 1:
+            raise ValueError(f"in_channels must be >= 1, got {in_channels}")
         if embed_dim % num_heads != 0:
             raise ValueError(f"embed_dim ({embed_dim}) must be divisible by num_heads ({num_heads})")
         if pos_encoding not in ("learnable", "sinusoidal", "none"):
@@ -108,6 +115,7 @@ class ForceHistoryEncoder(nn.Module):
             )
         self.history_len = history_len
         self.patch_len = patch_len
+        self.in_channels = in_channels
         self.num_segments = history_len // patch_len
         self.embed_dim = embed_dim
         self.out_dim = out_dim
@@ -115,7 +123,7 @@ class ForceHistoryEncoder(nn.Module):
         self.check_finite = check_finite
 
         self.patch_mlp = nn.Sequential(
-            nn.Linear(patch_len * WRENCH_DIM, embed_dim),
+            nn.Linear(patch_len * in_channels, embed_dim),
             nn.GELU(),
             nn.Linear(embed_dim, embed_dim),
         )
@@ -146,9 +154,14 @@ class ForceHistoryEncoder(nn.Module):
 
     def _validate(self, history: Tensor) -> None:
         if history.ndim != 3:
-            raise ValueError(f"wrench history must be 3-D (B, h, 6), got shape {tuple(history.shape)}")
-        if history.shape[-1] != WRENCH_DIM:
-            raise ValueError(f"wrench history last dim must be 6 (fx..tz), got shape {tuple(history.shape)}")
+            raise ValueError(
+                f"wrench history must be 3-D (B, h, {self.in_channels}), got shape {tuple(history.shape)}"
+            )
+        if history.shape[-1] != self.in_channels:
+            what = "6 (fx..tz)" if self.in_channels == WRENCH_DIM else f"{self.in_channels}"
+            if self.in_channels == WRENCH_DIM + 3:
+                what = "9 (fx..tz, then the TCP displacement x, y, z)"
+            raise ValueError(f"wrench history last dim must be {what}, got shape {tuple(history.shape)}")
         if history.shape[1] != self.history_len:
             raise ValueError(
                 f"wrench history has {history.shape[1]} samples, the encoder expects history_len="
@@ -160,11 +173,11 @@ class ForceHistoryEncoder(nn.Module):
     def embed_segments(self, history: Tensor) -> Tensor:
         """Segment embeddings ``(B, h/P, embed_dim)`` *without* positional encodings."""
         b = history.shape[0]
-        segments = history.reshape(b, self.num_segments, self.patch_len * WRENCH_DIM)
+        segments = history.reshape(b, self.num_segments, self.patch_len * self.in_channels)
         return self.patch_mlp(segments)
 
     def forward(self, history: Tensor, return_attention: bool = False) -> Tensor | tuple[Tensor, Tensor]:
-        """Encode ``history`` ``(B, h, 6)`` (oldest first).
+        """Encode ``history`` ``(B, h, C)`` (oldest first).
 
         Returns:
             ``(B, out_dim)``; with ``return_attention=True`` also the force token's attention

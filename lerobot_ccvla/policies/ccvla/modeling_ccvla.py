@@ -65,7 +65,12 @@ from lerobot_ccvla.policies.ccvla.checkpoint_report import LoadReport, quiet_roo
 from lerobot_ccvla.policies.ccvla.chunk_coherence import CoherentChunkSelector, repeat_batch
 from lerobot_ccvla.policies.ccvla.chunk_queue import ChunkQueue
 from lerobot_ccvla.policies.ccvla.chunk_smoothing import smooth_chunk
-from lerobot_ccvla.policies.ccvla.configuration_ccvla import OBS_WRENCH_DROP, OBS_WRENCH_HISTORY, CCVLAConfig
+from lerobot_ccvla.policies.ccvla.configuration_ccvla import (
+    OBS_TCP_HISTORY,
+    OBS_WRENCH_DROP,
+    OBS_WRENCH_HISTORY,
+    CCVLAConfig,
+)
 from lerobot_ccvla.policies.ccvla.force_encoder import ForceHistoryEncoder, RealTimeForceMapper
 from lerobot_ccvla.policies.ccvla.forcevla_fusion import FVLMoEBlock, GuidedActionOutProj
 from lerobot_ccvla.policies.ccvla.label_lead import lead_wrench_targets
@@ -135,6 +140,7 @@ class CCVLAPytorch(PI0Pytorch):
                 self.force_history_encoder = ForceHistoryEncoder(
                     history_len=config.history_len,
                     patch_len=config.force_patch_len,
+                    in_channels=config.history_channels,
                     embed_dim=config.force_embed_dim,
                     out_dim=config.force_token_dim,
                     num_heads=config.force_num_heads,
@@ -498,7 +504,18 @@ class CCVLAPolicy(PI0Policy):
         return pad_vector(state, self.config.max_state_dim)
 
     def _force_inputs(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor | None]:
-        return self._proprio(batch), batch.get(OBS_WRENCH_HISTORY)
+        """The proprio state and the history encoder's input ``(B, h, 6)``, or ``(B, h, 9)`` with the TCP
+        history appended to the wrench history (``--policy.tcp_history``)."""
+        history = batch.get(OBS_WRENCH_HISTORY)
+        if self.config.tcp_history and history is not None and self.config.use_history_encoder:
+            tcp = batch.get(OBS_TCP_HISTORY)
+            if tcp is None:
+                raise ValueError(
+                    f"--policy.tcp_history needs '{OBS_TCP_HISTORY}' (run the ccvla preprocessor, whose "
+                    "ccvla_split_state step writes it from the state's tcp_history.* entries)"
+                )
+            history = torch.cat([history, tcp.to(history.dtype)], dim=-1)
+        return self._proprio(batch), history
 
     def _action_parts(self, action_dim: int) -> dict[str, list[int]]:
         names = self.config.action_feature_names or (list(schema.ACTION_NAMES) if action_dim == 13 else None)

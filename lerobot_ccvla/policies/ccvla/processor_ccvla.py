@@ -17,7 +17,10 @@ flattened wrench history) **by names** into the 13-D proprio state (``observatio
 ``(h, 6)`` history (``observation.wrench_history``), and normalises both with mean/std whose scale
 has a per-axis floor (force 2 N, torque 0.2 N·m by default) and clips at ±10 scales: torque
 channels barely vary in demonstrations, so plain mean/std would blow closed-loop readings up to
-tens of sigmas (DESIGN §5). The history uses one mean/scale per axis, pooled over its h entries.
+tens of sigmas (DESIGN §5). The history uses one mean/scale per axis, pooled over its h entries. With
+``--policy.tcp_history`` it also writes ``observation.tcp_history`` ``(h, 3)``: the state's TCP-position
+history as displacements from the current TCP position, divided by ``tcp_history_scale_m`` and clipped
+alike (translation-invariant: it says where the tool has been, not where the scene is).
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ from transformers import ByT5Tokenizer
 
 from lerobot_ccvla import schema
 from lerobot_ccvla.policies.ccvla.configuration_ccvla import (
+    OBS_TCP_HISTORY,
     OBS_WRENCH_DROP,
     OBS_WRENCH_HISTORY,
     OBS_WRENCH_REFERENCE,
@@ -109,6 +113,8 @@ class CCVLASplitStateProcessorStep(ObservationProcessorStep):
         history_len: ``h``; must match the ``wrench_history.*`` names.
         force_scale_floor / torque_scale_floor / pose_scale_floor: lower bounds of the scale (N, N·m, m|rad).
         clip_sigma: normalised values are clipped to ``[-clip_sigma, clip_sigma]``.
+        tcp_history: also write ``observation.tcp_history`` ``(B, h, 3)`` from the ``tcp_history.*`` names.
+        tcp_history_scale_m: displacement (m) that maps to 1 in ``observation.tcp_history``.
         stats: dataset statistics (``{"observation.state": {"mean", "std"}}``), per element;
             not part of the saved config (the derived tensors are saved as the step's state).
     """
@@ -119,6 +125,8 @@ class CCVLASplitStateProcessorStep(ObservationProcessorStep):
     torque_scale_floor: float = 0.2
     pose_scale_floor: float = 1e-3
     clip_sigma: float = 10.0
+    tcp_history: bool = False
+    tcp_history_scale_m: float = 0.005
     stats: dict[str, dict[str, Any]] | None = field(default=None, repr=False)
     _norm: dict[str, torch.Tensor] = field(default_factory=dict, init=False, repr=False)
 
@@ -133,6 +141,9 @@ class CCVLASplitStateProcessorStep(ObservationProcessorStep):
         proprio_idx, hist_idx = schema.state_indices(self.state_names, self.history_len)
         self._proprio_idx = torch.as_tensor(proprio_idx)
         self._hist_idx = torch.as_tensor(hist_idx)
+        if self.tcp_history:
+            self._tcp_idx = torch.as_tensor(schema.tcp_history_indices(self.state_names, self.history_len))
+            self._tcp_now_idx = torch.as_tensor(proprio_idx[:3])  # tcp.x, tcp.y, tcp.z
         self._cache: dict[tuple[torch.device, torch.dtype], tuple[torch.Tensor, ...]] = {}
         state_stats = (self.stats or {}).get(OBS_STATE)
         if state_stats is not None and "mean" in state_stats and "std" in state_stats:
@@ -210,6 +221,13 @@ class CCVLASplitStateProcessorStep(ObservationProcessorStep):
         observation = dict(observation)
         observation[OBS_STATE] = proprio
         observation[OBS_WRENCH_HISTORY] = hist
+        if self.tcp_history:
+            past = state.index_select(-1, self._tcp_idx.to(state.device))
+            past = past.reshape(*state.shape[:-1], self.history_len, 3)
+            now = state.index_select(-1, self._tcp_now_idx.to(state.device)).unsqueeze(-2)
+            observation[OBS_TCP_HISTORY] = ((past - now) / self.tcp_history_scale_m).clamp(
+                -self.clip_sigma, self.clip_sigma
+            )
         return observation
 
     def get_config(self) -> dict[str, Any]:
@@ -220,6 +238,8 @@ class CCVLASplitStateProcessorStep(ObservationProcessorStep):
             "torque_scale_floor": self.torque_scale_floor,
             "pose_scale_floor": self.pose_scale_floor,
             "clip_sigma": self.clip_sigma,
+            "tcp_history": self.tcp_history,
+            "tcp_history_scale_m": self.tcp_history_scale_m,
         }
 
     def state_dict(self) -> dict[str, torch.Tensor]:
@@ -236,6 +256,8 @@ class CCVLASplitStateProcessorStep(ObservationProcessorStep):
         if obs is not None and OBS_STATE in obs:
             obs[OBS_STATE] = PolicyFeature(type=FeatureType.STATE, shape=(schema.PROPRIO_DIM,))
             obs[OBS_WRENCH_HISTORY] = PolicyFeature(type=FeatureType.STATE, shape=(self.history_len, 6))
+            if self.tcp_history:
+                obs[OBS_TCP_HISTORY] = PolicyFeature(type=FeatureType.STATE, shape=(self.history_len, 3))
         return features
 
 
@@ -398,6 +420,8 @@ def make_ccvla_pre_post_processors(
             torque_scale_floor=config.torque_scale_floor,
             pose_scale_floor=config.pose_scale_floor,
             clip_sigma=config.state_clip_sigma,
+            tcp_history=config.tcp_history,
+            tcp_history_scale_m=config.tcp_history_scale_m,
             stats=dataset_stats,
         ),
         steps.normalize,
