@@ -19,14 +19,16 @@ from lerobot_ccvla import schema
 TASK = "press the button"
 
 
-def dataset_features(image_size: int = 32, history_len: int = 10, use_videos: bool = True) -> dict[str, Any]:
-    """LeRobotDataset features of the DESIGN schema."""
+def dataset_features(
+    image_size: int = 32, history_len: int = 10, use_videos: bool = True, tcp_history: bool = False
+) -> dict[str, Any]:
+    """LeRobotDataset features of the DESIGN schema (``tcp_history``: with the TCP-position history)."""
     img = {
         "dtype": "video" if use_videos else "image",
         "shape": (image_size, image_size, 3),
         "names": ["height", "width", "channels"],
     }
-    names = list(schema.state_names(history_len))
+    names = list(schema.state_names(history_len, tcp_history))
     return {
         **{f"{schema.IMAGE_KEY_PREFIX}{cam}": dict(img) for cam in schema.CAMERA_NAMES},
         schema.STATE_KEY: {"dtype": "float32", "shape": (len(names),), "names": names},
@@ -111,14 +113,17 @@ def stats_from_arrays(**arrays: np.ndarray) -> dict[str, dict[str, torch.Tensor]
     return out
 
 
-def history_task(n: int, history_len: int = 10, chunk: int = 4, image_size: int = 32, seed: int = 0) -> dict:
+def history_task(
+    n: int, history_len: int = 10, chunk: int = 4, image_size: int = 32, seed: int = 0, tcp_history: bool = False
+) -> dict:
     """Synthetic task where only the *history* decides the action.
 
     Each sample's force history either rises (0 → 20 N) or falls (40 → 20 N) in ``fz``; images,
     pose, gripper and the *current* wrench (20 N) are identical for both classes. The action chunk's
     gripper is 0.08 m (rose) or 0.0 m (fell) and its wrench fz is +30 N or −10 N; pose is constant.
     Returns raw (un-normalised) arrays: ``state (n, 13+6h)``, ``action (n, chunk, 13)``, ``label (n,)``,
-    ``front``/``wrist`` ``(n, 3, S, S)`` float in [0, 1].
+    ``front``/``wrist`` ``(n, 3, S, S)`` float in [0, 1]. ``tcp_history`` appends ``3h`` TCP positions (the
+    current one, each earlier entry a few mm away), so ``state`` is ``(n, 13+9h)``.
     """
     rng = np.random.default_rng(seed)
     label = rng.integers(0, 2, n)
@@ -131,6 +136,10 @@ def history_task(n: int, history_len: int = 10, chunk: int = 4, image_size: int 
     proprio[:, 6] = 0.04
     proprio[:, 9] = 20.0
     state = np.concatenate([proprio, hist.reshape(n, -1)], axis=1)
+    if tcp_history:
+        path = proprio[:, None, :3] + rng.normal(0, 0.003, (n, history_len, 3))
+        path[:, -1] = proprio[:, :3]
+        state = np.concatenate([state, path.reshape(n, -1)], axis=1)
     action = np.zeros((n, chunk, 13))
     action[..., :6] = proprio[:, None, :6]
     action[..., 6] = np.where(label == 1, 0.08, 0.0)[:, None]
@@ -151,11 +160,13 @@ def tiny_policy(
     chunk: int = 4,
     stats: dict | None = None,
     seed: int = 0,
+    tcp_names: bool | None = None,
     **overrides: Any,
 ) -> tuple[Any, Any, Any]:
     """A tiny CC-VLA ``(policy, preprocessor, postprocessor)`` with the DESIGN features (no dataset on disk).
 
-    ``stats`` defaults to the statistics of :func:`history_task` samples.
+    ``stats`` defaults to the statistics of :func:`history_task` samples. ``tcp_names``: whether the state
+    carries the TCP history (None: as ``--policy.tcp_history``, an override, says).
     """
     from lerobot.configs import FeatureType, PolicyFeature
 
@@ -173,16 +184,18 @@ def tiny_policy(
         "tokenizer_max_length": 16,
     }
     kw.update(overrides)
+    tcp = bool(kw.get("tcp_history", False)) if tcp_names is None else tcp_names
     cfg = CCVLAConfig(**kw)
     cfg.input_features = {
         f"{schema.IMAGE_KEY_PREFIX}{cam}": PolicyFeature(FeatureType.VISUAL, (3, image_size, image_size))
         for cam in schema.CAMERA_NAMES
     }
-    cfg.input_features[schema.STATE_KEY] = PolicyFeature(FeatureType.STATE, (13 + 6 * history_len,))
+    n_state = len(schema.state_names(history_len, tcp))
+    cfg.input_features[schema.STATE_KEY] = PolicyFeature(FeatureType.STATE, (n_state,))
     cfg.output_features = {schema.ACTION_KEY: PolicyFeature(FeatureType.ACTION, (schema.ACTION_DIM,))}
-    cfg.set_dataset_feature_metadata(dataset_features(image_size, history_len))
+    cfg.set_dataset_feature_metadata(dataset_features(image_size, history_len, tcp_history=tcp))
     if stats is None:
-        d = history_task(64, history_len, chunk, image_size, seed=123)
+        d = history_task(64, history_len, chunk, image_size, seed=123, tcp_history=tcp)
         stats = stats_from_arrays(
             **{schema.STATE_KEY: d["state"], schema.ACTION_KEY: d["action"].reshape(-1, 13)}
         )

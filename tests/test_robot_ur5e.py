@@ -543,3 +543,21 @@ def test_ccvla_rollout_loop_drives_the_ur5e_and_holds_when_the_policy_dies(box):
     assert "policy died" in out["first_error"] and out["starved_steps"] >= 10
     assert out["protective_stop"] is False and out["fault"] is None
     assert z1 - z0 > 0.008  # four chunks of 4 executed steps at +1 mm each (plus the buffered tail)
+
+
+def test_tcp_history_follows_the_measured_tcp(box):
+    """With --robot.tcp_history the state ends with the TCP position at each history block's end: during a
+    move along x the entries rise from oldest to newest and the newest is within one block of the TCP."""
+    with _connected(box, tcp_history=True) as r:
+        assert tuple(r.state_names) == schema.state_names(r.config.history_len, tcp_history=True)
+        obs = r.get_observation()
+        target = _hold(obs)
+        target[0] += 0.03
+        observed = _run(r, box, target, 0.8)
+        last = observed[-1]
+        h = r.config.history_len
+        xs = np.array([last[f"tcp_history.{k}.x"] for k in range(h)])
+        assert np.all(np.diff(xs) >= -1e-4), xs  # moving towards +x: older entries lie behind
+        assert xs[-1] - xs[0] > 0.003, xs  # it moved during the last second
+        assert abs(xs[-1] - last["tcp.x"]) < 0.01
+        assert r.fault is None

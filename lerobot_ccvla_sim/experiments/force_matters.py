@@ -118,6 +118,7 @@ class Recipe:
     history_len: int = 10  # wrench-history entries (dataset, policy, env)
     history_period_s: float = 0.1  # one history block mean (s): 10 × 0.1 s = the last second
     tcp_history: bool = False  # record the TCP history; the variants with a history encoder read it
+    relative_position: bool = False  # --policy.relative_position for every method (an action representation)
     wrench_label_lead: int = 0  # frames the wrench targets lead the pose targets (--policy.wrench_label_lead)
     relative_wrench: bool = False  # --policy.relative_wrench for the variants that see the wrench (not π0)
     # family → --policy.mask_unforeseen_drop_n (N) of its trainings of those variants (not in it: off)
@@ -179,6 +180,7 @@ def ccvla_policy_args(
         # only when on, so the commands (and done markers) of runs without it stay as they were
         *([f"--policy.mask_unforeseen_drop_n={mask:g}"] if mask and variant != "pi0" else []),
         *(["--policy.tcp_history=true"] if r.tcp_history and VARIANTS[variant][1] else []),
+        *(["--policy.relative_position=true"] if r.relative_position else []),
     ]
 
 
@@ -567,6 +569,12 @@ def main(argv: list[str] | None = None) -> int:
         "beside the wrench (--policy.tcp_history), π0 does not",
     )
     ap.add_argument(
+        "--relative-position",
+        action="store_true",
+        help="every method trains and predicts its chunk's TCP positions as offsets from the TCP position at "
+        "the chunk's start (--policy.relative_position)",
+    )
+    ap.add_argument(
         "--wrench-label-lead",
         type=int,
         default=d.wrench_label_lead,
@@ -616,6 +624,7 @@ def main(argv: list[str] | None = None) -> int:
         history_len=args.history_len,
         history_period_s=args.history_period_s,
         tcp_history=args.tcp_history,
+        relative_position=args.relative_position,
         wrench_label_lead=args.wrench_label_lead,
         relative_wrench=args.relative_wrench,
         mask_unforeseen_drop={**VALIDATED_MASK_UNFORESEEN_DROP, **(args.mask_unforeseen_drop or {})},

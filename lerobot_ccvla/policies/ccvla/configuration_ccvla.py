@@ -137,6 +137,10 @@ class CCVLAConfig(PI0Config):
     wrench_label_lead: int = 0
     # The chunk's wrench as offsets from the wrench measured at the chunk's start (wrench-seeing variants).
     relative_wrench: bool = False
+    # The chunk's TCP positions as offsets from the TCP position at its start, in units of the scale below.
+    relative_position: bool = False
+    # Scale (m) of the relative positions: an offset of this length is 1 in the network's target.
+    relative_position_scale_m: float = 0.01
     # Training: mask chunk targets after a force drop > this (N/frame) unseen in the observation (0 = off).
     mask_unforeseen_drop_n: float = 0.0
 
@@ -238,7 +242,7 @@ class CCVLAConfig(PI0Config):
                 "--policy.tcp_history"
             )
         floors = ("force_scale_floor", "torque_scale_floor", "pose_scale_floor", "state_clip_sigma")
-        for name in (*floors, "tcp_history_scale_m"):
+        for name in (*floors, "tcp_history_scale_m", "relative_position_scale_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.use_relative_actions:

@@ -76,6 +76,7 @@ from lerobot_ccvla.policies.ccvla.forcevla_fusion import FVLMoEBlock, GuidedActi
 from lerobot_ccvla.policies.ccvla.label_lead import lead_wrench_targets
 from lerobot_ccvla.policies.ccvla.moe import FusionMoEResidualLinear, MoEResidualLinear, SparseMoE
 from lerobot_ccvla.policies.ccvla.presets import PRESETS, build_backbone
+from lerobot_ccvla.policies.ccvla.relative_position import position_chunk_absolute, position_targets_relative
 from lerobot_ccvla.policies.ccvla.relative_wrench import wrench_chunk_absolute, wrench_targets_relative
 from lerobot_ccvla.policies.ccvla.wrench_events import DropReplanTrigger
 
@@ -605,6 +606,8 @@ class CCVLAPolicy(PI0Policy):
             chunk = super().predict_action_chunk(batch, **kwargs)
         if self.config.relative_wrench:
             chunk = wrench_chunk_absolute(chunk, batch)
+        if self.config.relative_position:
+            chunk = position_chunk_absolute(chunk, batch)
         return smooth_chunk(chunk, self.config.chunk_smoothing) if self.config.chunk_smoothing else chunk
 
     # ---- training -------------------------------------------------------------------------------
@@ -619,6 +622,8 @@ class CCVLAPolicy(PI0Policy):
             batch = lead_wrench_targets(batch, wrench, c.chunk_size, c.wrench_label_lead)
         if c.relative_wrench:
             batch = wrench_targets_relative(batch, ACTION)
+        if c.relative_position:
+            batch = position_targets_relative(batch, ACTION)
         images, img_masks = self._preprocess_images(batch)
         lang_tokens, lang_masks = batch[OBS_LANGUAGE_TOKENS], batch[OBS_LANGUAGE_ATTENTION_MASK]
         state = self.prepare_state(batch)

@@ -4,6 +4,7 @@ Pre-processor (order is part of the saved JSON contract)::
 
     rename_observations -> add_batch_dim -> pi0_new_line -> ccvla_tokenizer -> device
         -> ccvla_wrench_events -> ccvla_wrench_reference (no-op unless --policy.relative_wrench)
+        -> ccvla_position_reference (no-op unless --policy.relative_position)
         -> ccvla_split_state
         -> normalizer (actions; images identity) ...
     ... unnormalizer (actions) -> device(cpu)
@@ -55,6 +56,7 @@ from lerobot_ccvla.policies.ccvla.configuration_ccvla import (
     OBS_WRENCH_REFERENCE,
     CCVLAConfig,
 )
+from lerobot_ccvla.policies.ccvla.relative_position import CCVLAPositionReferenceProcessorStep
 from lerobot_ccvla.policies.ccvla.wrench_events import (
     force_indices,
     label_forces,
@@ -412,6 +414,12 @@ def make_ccvla_pre_post_processors(
         ),
         CCVLAWrenchReferenceProcessorStep(
             enabled=config.relative_wrench, state_names=config.state_feature_names, stats=dataset_stats
+        ),
+        CCVLAPositionReferenceProcessorStep(
+            enabled=config.relative_position,
+            state_names=config.state_feature_names,
+            scale_m=config.relative_position_scale_m,
+            stats=dataset_stats,
         ),
         CCVLASplitStateProcessorStep(
             state_names=config.state_feature_names,

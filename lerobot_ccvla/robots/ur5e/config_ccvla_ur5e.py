@@ -39,6 +39,7 @@ class CCVLAUR5eConfig(RobotConfig):
     fps: int = schema.DEFAULT_FPS  # action rate (Hz) = --dataset.fps; a plain action is reached in 1/fps s
     history_len: int = schema.DEFAULT_HISTORY_LEN  # h: wrench-history entries in observation.state
     history_period_s: float = schema.DEFAULT_HISTORY_PERIOD_S  # one history block mean (s)
+    tcp_history: bool = False  # also record tcp_history.{k}.{x,y,z}: the TCP position at each block's end (m)
     controller_mode: str = (
         "variable"  # VG-ACC mode of plain actions: variable, fixed_low, fixed_high, position
     )

@@ -8,7 +8,8 @@ One tick (``frequency`` Hz, absolute deadlines on ``time.monotonic``, so the rat
    watchdog's hold;
 4. ``VGACC.advance`` → compliant reference; clamp it to the workspace box; stream it with ``servoL`` (pose)
    or ``servoJ`` (joints from the robot's ``getInverseKinematics``, one controller round trip per tick);
-5. accumulate the 500 Hz wrench into the history block means; publish a snapshot for the main thread.
+5. accumulate the 500 Hz wrench into the history block means (and, with ``tcp_history``, keep the measured
+   TCP position at each block's end); publish a snapshot for the main thread.
 
 The controller time is ``k / frequency`` with ``k`` the deadline index: after an overrun (a tick started a
 full period late, its deadlines skipped) the trajectory jumps to the wall-clock time while the admittance
@@ -54,6 +55,7 @@ class ControlLoop:
         fps: int,
         history_len: int,
         history_period_s: float,
+        tcp_history: bool = False,
         servo: str = "servoL",
         lookahead_time: float = 0.1,
         gain: float = 300.0,
@@ -85,6 +87,7 @@ class ControlLoop:
         self.gripper_cmd = float(gripper_width)
         self._hist_every = max(1, round(history_period_s / self.period))
         self._history = np.zeros((history_len, 6))
+        self._tcp_history = np.zeros((history_len, 3)) if tcp_history else None
         self._lock = threading.Lock()
         self._pending: list[tuple] = []  # posted by the main thread, taken in order by the next tick
         self._last_action: float | None = None  # monotonic time of the last posted action
@@ -103,6 +106,8 @@ class ControlLoop:
         self._ref = pos
         self.main.reset(0.0, pos, quat, self.gripper_cmd)
         self._history[:] = w
+        if self._tcp_history is not None:
+            self._tcp_history[:] = pos
         self._block = [0.0] * 6
         self._block_n = 0
         self._last_ts = self.receive.getTimestamp()
@@ -238,6 +243,9 @@ class ControlLoop:
         if self._block_n >= self._hist_every:
             self._history[:-1] = self._history[1:]
             self._history[-1] = [v / self._block_n for v in b]
+            if self._tcp_history is not None:
+                self._tcp_history[:-1] = self._tcp_history[1:]
+                self._tcp_history[-1] = pos
             self._block = [0.0] * 6
             self._block_n = 0
         self._publish(pos, quat, w)
@@ -305,6 +313,9 @@ class ControlLoop:
             "wrench_raw": w,
             "wrench": list(c.filtered_wrench),
             "history": self._history.copy() if self._block_n == 0 else self.snapshot.get("history"),
+            "tcp_history": None
+            if self._tcp_history is None
+            else (self._tcp_history.copy() if self._block_n == 0 else self.snapshot.get("tcp_history")),
             "protective_stop": c.protective_stop,
             "stop_reason": c.stop.reason,
             "fault": self.fault,

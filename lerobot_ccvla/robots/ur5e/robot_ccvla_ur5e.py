@@ -129,7 +129,7 @@ class CCVLAUR5e(Robot):
         super().__init__(config)
         self.config = config
         self.rtde = URRTDEFactory() if rtde is None else rtde
-        self.state_names = schema.state_names(config.history_len)
+        self.state_names = schema.state_names(config.history_len, config.tcp_history)
         self.cameras = make_cameras_from_configs(config.cameras)
         self.frame = BaseFrame(config.base_yaw_deg)
         self.controller_config = VGACCConfig(
@@ -274,6 +274,7 @@ class CCVLAUR5e(Robot):
             fps=c.fps,
             history_len=c.history_len,
             history_period_s=c.history_period_s,
+            tcp_history=c.tcp_history,
             servo=c.servo,
             lookahead_time=c.lookahead_time,
             gain=c.gain,
@@ -446,6 +447,7 @@ class CCVLAUR5e(Robot):
             self.gripper_width(),
             *s["wrench"],
             *s["history"].reshape(-1),
+            *(s["tcp_history"].reshape(-1) if self.config.tcp_history else ()),
         ]
         out: dict[str, Any] = dict(zip(self.state_names, map(float, vec), strict=True))
         for name, cam in self.cameras.items():
