@@ -114,7 +114,12 @@ def stats_from_arrays(**arrays: np.ndarray) -> dict[str, dict[str, torch.Tensor]
 
 
 def history_task(
-    n: int, history_len: int = 10, chunk: int = 4, image_size: int = 32, seed: int = 0, tcp_history: bool = False
+    n: int,
+    history_len: int = 10,
+    chunk: int = 4,
+    image_size: int = 32,
+    seed: int = 0,
+    tcp_history: bool = False,
 ) -> dict:
     """Synthetic task where only the *history* decides the action.
 

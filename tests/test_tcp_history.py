@@ -76,8 +76,8 @@ def test_robot_and_env_declare_the_tcp_history_and_refuse_a_checkpoint_that_disa
     d = tmp_path / "pretrained_model"
     d.mkdir()
     names = list(schema.state_names(10, tcp_history=True))
-    (d / "config.json").write_text(json.dumps({"type": "ccvla", "dataset_fps": 10, "history_len": 10,
-                                               "history_period_s": 0.1, "state_feature_names": names}))  # fmt: skip
+    trained = {"type": "ccvla", "dataset_fps": 10, "history_len": 10, "history_period_s": 0.1}
+    (d / "config.json").write_text(json.dumps({**trained, "state_feature_names": names}))
     monkeypatch.setattr("sys.argv", ["lerobot-eval", f"--policy.path={d}", "--env.type=ccvla_sim"])
     CCVLASimEnvConfig(task="pi_base", tcp_history=True)  # as trained: fine
     with pytest.raises(ValueError, match=r"with the TCP history .*--env.tcp_history=true"):
