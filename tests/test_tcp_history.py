@@ -127,6 +127,8 @@ def test_split_state_writes_translation_invariant_displacements():
     far[:, 13 + 6 * H] += 1.0  # 1 m away: clipped at 10 scales
     assert step.observation({schema.STATE_KEY: far})[OBS_TCP_HISTORY][:, 0, 0].eq(10.0).all()
     assert step.get_config()["tcp_history"] is True
+    with pytest.raises(ValueError, match=r"expected 103 .*--env.tcp_history=true"):
+        step.observation({schema.STATE_KEY: x[:, : 13 + 6 * H]})  # an env that records no TCP history
     off, _ = _split_step(False)
     assert OBS_TCP_HISTORY not in off.observation({schema.STATE_KEY: x})  # off: the key is not written
 

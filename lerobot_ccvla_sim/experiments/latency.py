@@ -38,6 +38,7 @@ def rollout_step(args: argparse.Namespace, delay_s: float) -> Step:
         f"--robot.physics_variation={args.physics_variation}",
         f"--robot.history_len={args.history_len}",
         f"--robot.history_period_s={args.history_period_s}",
+        *(["--robot.tcp_history=true"] if args.tcp_history else []),
         f"--policy.path={args.policy_path}",
         "--policy.device=cpu",
         f"--task={task_description(args.task)}",
@@ -99,6 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--physics-variation", default="hidden", choices=("none", "hidden"))
     ap.add_argument("--history-len", type=int, default=10, help="as the policy was trained")
     ap.add_argument("--history-period-s", type=float, default=0.1, help="as the policy was trained")
+    ap.add_argument("--tcp-history", action="store_true", help="the policy was trained on the TCP history")
     ap.add_argument("--delays", default="0,0.1,0.3,0.6", help="added inference delays (s), comma-separated")
     ap.add_argument("--episodes", type=int, default=30)
     ap.add_argument("--seed", type=int, default=1000, help="lerobot-eval --seed of the same scenes (>= 1000)")

@@ -210,9 +210,11 @@ class CCVLASplitStateProcessorStep(ObservationProcessorStep):
         if not state.is_floating_point():
             state = state.float()
         if state.shape[-1] != len(self.state_names):
+            tcp = schema.has_tcp_history(self.state_names)
+            hint = " and the TCP history (evaluate with --env.tcp_history=true)" if tcp else ""
             raise ValueError(
                 f"ccvla_split_state: observation.state has {state.shape[-1]} entries, expected "
-                f"{len(self.state_names)} (pose, gripper, wrench and a {self.history_len}-step history)"
+                f"{len(self.state_names)} (pose, gripper, wrench and a {self.history_len}-step history{hint})"
             )
         p_idx, h_idx, p_mean, p_scale, h_mean, h_scale = self._tensors(state.device, state.dtype)
         proprio = ((state.index_select(-1, p_idx) - p_mean) / p_scale).clamp(
