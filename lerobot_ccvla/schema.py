@@ -90,14 +90,19 @@ def has_tcp_history(names: Sequence[str]) -> bool:
     return any(str(n).startswith("tcp_history.") for n in names)
 
 
+def _missing(pos: dict[str, int], wanted: Sequence[str], show: int) -> tuple[list[str], str]:
+    """The names of ``wanted`` absent from ``pos``, and the first ``show`` of them joined for a message."""
+    missing = [n for n in wanted if n not in pos]
+    return missing, ", ".join(missing[:show]) + (" …" if len(missing) > show else "")
+
+
 def tcp_history_indices(names: Sequence[str], history_len: int) -> np.ndarray:
     """Indices ``(3h,)`` of ``tcp_history.{k}.{x,y,z}`` in ``names`` (oldest first); ``ValueError`` names the
     missing entries and how to record them."""
     pos = {str(n): i for i, n in enumerate(names)}
     wanted = tcp_history_names(history_len)
-    missing = [n for n in wanted if n not in pos]
+    missing, shown = _missing(pos, wanted, 6)
     if missing:
-        shown = ", ".join(missing[:6]) + (" …" if len(missing) > 6 else "")
         raise ValueError(
             f"observation.state lacks {len(missing)} of the {len(wanted)} TCP-history entries "
             f"(missing: {shown}). Record the dataset with the TCP history "
@@ -127,9 +132,8 @@ def state_indices(names: Sequence[str], history_len: int | None = None) -> tuple
     h = history_len_from_names(names) if history_len is None else history_len
     pos = {n: i for i, n in enumerate(names)}
     wanted = (*PROPRIO_NAMES, *wrench_history_names(h))
-    missing = [n for n in wanted if n not in pos]
+    missing, shown = _missing(pos, wanted, 8)
     if missing:
-        shown = ", ".join(missing[:8]) + (" …" if len(missing) > 8 else "")
         raise ValueError(
             f"observation.state is missing {len(missing)} named entries required by CC-VLA: {shown}. "
             f"Expected the names of lerobot_ccvla.schema.state_names({h})."
