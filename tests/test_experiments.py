@@ -230,10 +230,14 @@ def test_latency_plan_runs_ccvla_rollout_on_eval_seeds_and_tables_it_against_ler
     args = argparse.Namespace(
         work_dir=tmp_path, policy_path="ckpt", task="wb_base", physics_variation="hidden", history_len=10,
         history_period_s=0.1, episodes=4, seed=1000, eval_metrics=str(tmp_path / "eval.jsonl"),
+        tcp_history=False,
     )  # fmt: skip
     step = latency.rollout_step(args, 0.3)
     assert step.name == "delay_300ms" and "--extra_delay_s=0.3" in step.cmd and "--seed=1000" in step.cmd
     assert "--robot.physics_variation=hidden" in step.cmd and "--episodes=4" in step.cmd
+    assert "--robot.tcp_history=true" not in step.cmd
+    with_tcp = argparse.Namespace(**{**vars(args), "tcp_history": True})
+    assert "--robot.tcp_history=true" in latency.rollout_step(with_tcp, 0.3).cmd
     # lerobot-eval rows: seeds 1000-1005 (two beyond the rollout's four) plus an autoreset row (seed None)
     ev = [
         {"seed": 1000 + i, "success": i % 2, "protective_stop": 0, "force_tracking_error": 10.0}
