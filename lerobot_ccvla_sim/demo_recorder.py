@@ -99,7 +99,9 @@ class EpisodeRecorder:
         self.cfg = cfg
         channel = channel or f"ccvla_generate_demos_{os.getpid()}_{id(self)}"
         self.robot = CCVLAUR5eSim(robot_config(cfg, channel))
-        self.teleop = CCVLASharedTeleop(CCVLASharedTeleopConfig(backend="scripted", channel=channel))
+        self.teleop = CCVLASharedTeleop(
+            CCVLASharedTeleopConfig(backend="scripted", channel=channel, expert=cfg.expert)
+        )
         self.features = dataset_features(self.robot, use_videos=cfg.video)
         self.task = task_description(cfg.task)
         self._teleop_action_processor, self._robot_action_processor, self._robot_observation_processor = (

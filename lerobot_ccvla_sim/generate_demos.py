@@ -149,6 +149,9 @@ class GenerateConfig:
     # a trained policy drives each episode until the scripted operator takes over (--takeover-policy ...;
     # :mod:`lerobot_ccvla_sim.takeover`); None: the operator records whole episodes
     takeover: TakeoverConfig | None = None
+    # the scripted operator's expert, "module:Class" (--expert; lerobot-record's --teleop.expert); None: the
+    # task family's default
+    expert: str | None = None
 
 
 @dataclass
@@ -165,6 +168,9 @@ class GenerationReport:
 
 
 # ---------------------------------------------------------------------------------------------- validation
+FIRM_PB_EXPERT = "lerobot_ccvla_sim.experts.push_button:FirmPushButtonExpert"
+
+
 def check_demo_seed(seed: int) -> None:
     """Raise :class:`SeedRangeError` unless ``seed`` is a demonstration seed (see the module docstring)."""
     if not isinstance(seed, int) or isinstance(seed, bool) or seed not in DEMO_SEEDS:
@@ -183,6 +189,24 @@ def default_max_episode_s(task: str) -> float:
     from lerobot_ccvla_sim.tasks import make_task
 
     return make_task(task).info.max_steps / schema.DEFAULT_FPS
+
+
+def check_expert(spec: str) -> str | None:
+    """``None`` if ``spec`` ("module:Class") names a scripted expert class, else why not (for --expert)."""
+    import importlib
+
+    from lerobot_ccvla_sim.experts.base import Expert
+
+    module, sep, name = spec.partition(":")
+    if not (module and sep and name):
+        return f"--expert {spec!r} must be 'module:Class', e.g. {FIRM_PB_EXPERT}"
+    try:
+        cls = getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as e:
+        return f"--expert {spec!r} cannot be imported ({e})"
+    if not (isinstance(cls, type) and issubclass(cls, Expert)):
+        return f"--expert {spec!r} is not a lerobot_ccvla_sim.experts.base.Expert subclass"
+    return None
 
 
 def validate(cfg: GenerateConfig) -> GenerateConfig:
@@ -220,6 +244,10 @@ def validate(cfg: GenerateConfig) -> GenerateConfig:
 
         bad += cfg.takeover.problems()
         reason = check_takeover_task(cfg.task)
+        if reason:
+            bad.append(reason)
+    if cfg.expert is not None:
+        reason = check_expert(cfg.expert)
         if reason:
             bad.append(reason)
     if cfg.resume and cfg.overwrite:
@@ -528,6 +556,7 @@ def generate(cfg: GenerateConfig) -> GenerationReport:
             "max_episode_s": cfg.max_episode_s,
             "extra": cfg.extra,
             "takeover": None if cfg.takeover is None else asdict(cfg.takeover),
+            "expert": cfg.expert,
             "episodes": previous + [asdict(r) for r in results],
         }
         (merged / GENERATION_FILE).write_text(json.dumps(summary, indent=1))
@@ -625,6 +654,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="also record tcp_history.{k}.{x,y,z}, the TCP position at each history block's end "
         "(--robot.tcp_history=true)",
     )
+    ap.add_argument(
+        "--expert",
+        default=None,
+        metavar="MODULE:CLASS",
+        help="the scripted operator's expert (lerobot-record's --teleop.expert), e.g. "
+        "lerobot_ccvla_sim.experts.push_button:FirmPushButtonExpert; default: the task family's",
+    )
     ap.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     tk = ap.add_argument_group(
         "takeover recording (HG-DAgger-style)",
@@ -692,6 +728,7 @@ def main(argv: list[str] | None = None) -> int:
         progress=args.progress,
         extra=extra,
         takeover=takeover,
+        expert=args.expert,
     )
 
     def _terminate(signum: int, frame: Any) -> None:

@@ -124,6 +124,8 @@ class Recipe:
     # family → --policy.mask_unforeseen_drop_n (N) of its trainings of those variants (not in it: off)
     mask_unforeseen_drop: dict[str, float] = field(default_factory=dict)
     end_on_success: tuple[str, ...] = ()  # families whose demonstrations end on the task's success frame
+    # family → the scripted operator's expert "module:Class" (ccvla-generate-demos --expert; not in it: default)
+    experts: dict[str, str] = field(default_factory=dict)
 
 
 def demo_step(work: Path, fam_id: str, fam: Family, r: Recipe) -> Step:
@@ -144,6 +146,7 @@ def demo_step(work: Path, fam_id: str, fam: Family, r: Recipe) -> Step:
             "--no-progress",
             *(["--end-on-success"] if fam_id in r.end_on_success else []),
             *(["--tcp-history"] if r.tcp_history else []),
+            *([f"--expert={r.experts[fam_id]}"] if fam_id in r.experts else []),
         ],
         out_dir=root,
         estimate_s=fam.demos * DEMO_S_PER_EPISODE[fam_id],
@@ -510,6 +513,21 @@ def add_mask_unforeseen_drop_flag(ap: argparse.ArgumentParser) -> None:
     )
 
 
+def parse_experts(text: str) -> dict[str, str]:
+    """``--expert``: family=module:Class pairs, comma-separated (``pb=lerobot_ccvla_sim.experts....:Class``)."""
+    out: dict[str, str] = {}
+    for item in (v.strip() for v in text.split(",") if v.strip()):
+        fam, _, spec = item.partition("=")
+        if fam not in FAMILIES or ":" not in spec:
+            raise argparse.ArgumentTypeError(
+                f"{item!r}: expected family=module:Class with a family from {', '.join(FAMILIES)}"
+            )
+        out[fam] = spec
+    if not out:
+        raise argparse.ArgumentTypeError(f"{text!r}: no family=module:Class pair")
+    return out
+
+
 def parse_families(text: str) -> tuple[str, ...]:
     """A comma list of family ids (``pb,wb``), ``all`` or ``none``."""
     if text.strip() == "all":
@@ -588,6 +606,14 @@ def main(argv: list[str] | None = None) -> int:
     add_end_on_success_flag(ap)
     add_mask_unforeseen_drop_flag(ap)
     ap.add_argument(
+        "--expert",
+        type=parse_experts,
+        default={},
+        metavar="FAMILY=MODULE:CLASS",
+        help="these families' demonstrations come from this scripted expert (ccvla-generate-demos --expert), "
+        "e.g. pb=lerobot_ccvla_sim.experts.push_button:FirmPushButtonExpert; others: the family's default",
+    )
+    ap.add_argument(
         "--eval-noise-scale",
         type=parse_noise_scales,
         default=None,
@@ -629,6 +655,7 @@ def main(argv: list[str] | None = None) -> int:
         relative_wrench=args.relative_wrench,
         mask_unforeseen_drop={**VALIDATED_MASK_UNFORESEEN_DROP, **(args.mask_unforeseen_drop or {})},
         end_on_success=args.end_on_success,
+        experts=args.expert,
     )
     work = args.work_dir.resolve()
     noise_scales, smoothing, n_action_steps, chunk_blend, replan_on_drop = sampling_with_defaults(

@@ -13,8 +13,8 @@ Phases (one action per policy step, 1/fps s):
    action's wrench ramps fz to ``F_SEAT`` = 12 N (``fz > 0`` = the button pushes up on the tool), so the
    force-demanded z axis of the "variable" mode softens to K_min = 400 N/m before the target moves on; then
    *push*: the pose target moves to ``PRESS_BELOW_LATCH`` (1.5 mm) below the *nominal* latch depth and fz
-   ramps at 6–10 N/s (operator-like) until the click, at most to ``F_MAX`` = 45 N (``press_force`` overrides
-   the ceiling): the press is force-driven, so a latch the cameras cannot see (the hidden variation: 3–9.5 mm,
+   ramps at 6–10 N/s (operator-like; ``press_rate`` fixes it) until the click, at most to ``F_MAX`` = 45 N
+   (``press_force`` overrides the ceiling): the press is force-driven, so a latch the cameras cannot see (the hidden variation: 3–9.5 mm,
    15–35 N) clicks whenever the ramp reaches it. The feed-forward is required: with F_d = 0 the demanded axis
    would not soften, and at K_min the spring term K·Δx (≈2.6 N) could never reach the ≈23 N latch force.
    Click detection (armed once the commanded fz ≥ ``ARM_FORCE`` = 16 N): with ``M`` the running maximum of
@@ -81,9 +81,14 @@ class PushButtonExpert(Expert):
 
     takes_over = True  # reset() continues from any state of the arm and the button (see the module docstring)
 
-    def __init__(self, noise: bool = True, press_force: float | None = None) -> None:
+    def __init__(
+        self, noise: bool = True, press_force: float | None = None, press_rate: float | None = None
+    ) -> None:
+        if press_rate is not None and not press_rate > 0:
+            raise ValueError(f"press_rate must be > 0 N/s (None: operator-like 6-10 N/s), got {press_rate}")
         self.noise = noise
         self.press_force = press_force
+        self.press_rate = press_rate
         self.phase = "approach"
         self.click_step: int | None = None
         self.timed_out = False
@@ -108,7 +113,10 @@ class PushButtonExpert(Expert):
         self._quat = action_rotvec_to_quat(n * rng.normal(0.0, 0.01, 3))
         self._z_press = self._z_touch - p["latch_depth"] - PRESS_BELOW_LATCH  # the nominal latch depth
         self._force = self.press_force if self.press_force is not None else F_MAX
-        self._rate = 8.0 * (1.0 + n * rng.uniform(-0.25, 0.25))  # N/s, push ramp
+        # N/s, push ramp; drawn even when press_rate fixes it, so the later draws (the scene) stay the same
+        self._rate = 8.0 * (1.0 + n * rng.uniform(-0.25, 0.25))
+        if self.press_rate is not None:
+            self._rate = float(self.press_rate)
         self._fd_prev = 0.0
         self._yield_hist: list[tuple[float, float]] = []  # (block-mean fz N, TCP z m) per armed press step
         self.press_log: list[tuple] = []
@@ -255,3 +263,25 @@ class PushButtonExpert(Expert):
         self._next_phase("release")
         self._hold_pos = session.sim.tcp_pose()[0]
         return self._action(self._hold_pos, self._quat)
+
+
+FIRM_PRESS_RATE = 60.0  # N/s, FirmPushButtonExpert's push ramp: from F_SEAT to its ceiling in ≈ 0.5 s
+FIRM_PRESS_FORCE = 40.0  # N, its ceiling: above the strongest hidden latch (35 N), below the 75 N stop
+
+
+class FirmPushButtonExpert(PushButtonExpert):
+    """A firm press: the push ramps at ``FIRM_PRESS_RATE`` (60 N/s) to ``FIRM_PRESS_FORCE`` (40 N) and holds
+    it until the click, instead of the operator's slow 6–10 N/s ramp to 45 N.
+
+    Why (a demonstration a learned policy can imitate): with the slow ramp the commanded force of the next
+    steps is the measured force plus 0.6–1 N per step, a smaller increment than a tiny policy's error on it,
+    so a policy that predicts "about the force I feel" stalls below the latch. Here the command is the same
+    40 N in every episode after half a second, whatever the hidden latch force (15–35 N), and the click still
+    comes from the measured force (the drop or bottom-out tests of :class:`PushButtonExpert`). Approach,
+    descent, seat, release and withdraw are unchanged, as are the scenes (every random draw is the same).
+    Select it with ``--teleop.expert=lerobot_ccvla_sim.experts.push_button:FirmPushButtonExpert``
+    (lerobot-record) or ``ccvla-generate-demos --expert`` (the same string).
+    """
+
+    def __init__(self, noise: bool = True) -> None:
+        super().__init__(noise=noise, press_force=FIRM_PRESS_FORCE, press_rate=FIRM_PRESS_RATE)
