@@ -201,3 +201,44 @@ def test_bad_input_names_the_fix(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["--task", TASK, "--root", str(tmp_path / "b"), "--resume", "--overwrite", *base])
     assert (tmp_path / "b" / "something").read_text() == "x"
+
+
+def test_expert_flag_records_the_named_expert_and_refuses_a_bad_one(tmp_path, capsys):
+    from lerobot_ccvla_sim.experts.push_button import FIRM_PRESS_FORCE, FirmPushButtonExpert
+    from lerobot_ccvla_sim.generate_demos import (
+        FIRM_PB_EXPERT,
+        EpisodeRecorder,
+        GenerateConfig,
+        check_expert,
+        main,
+        validate,
+    )
+
+    assert check_expert(FIRM_PB_EXPERT) is None
+    assert "must be 'module:Class'" in check_expert("FirmPushButtonExpert")
+    assert "cannot be imported" in check_expert("lerobot_ccvla_sim.experts.push_button:NoSuchExpert")
+    assert "not a lerobot_ccvla_sim.experts.base.Expert" in check_expert("numpy:ndarray")
+    args = ["--task", TASK, "--root", str(tmp_path / "a"), "--num-episodes", "1", "--repo-id", REPO]
+    assert main([*args, "--expert", "numpy:ndarray"]) == 2
+    assert "--expert 'numpy:ndarray'" in capsys.readouterr().err and not (tmp_path / "a").exists()
+
+    cfg = validate(
+        GenerateConfig(
+            task=TASK, num_episodes=1, root=tmp_path / "x", repo_id=REPO, image_size=IMAGE, expert=FIRM_PB_EXPERT
+        )
+    )
+    rec = EpisodeRecorder(cfg)
+    try:
+        ds = rec.create_dataset(tmp_path / "ds")
+        res = rec.record(ds, 0)
+        expert = rec.teleop.backend.expert
+        ds.finalize()
+    finally:
+        rec.close()
+    assert isinstance(expert, FirmPushButtonExpert) and res.success
+    _, _, actions = _load(tmp_path / "ds")
+    fz = actions[0][:, schema.ACTION_NAMES.index("wrench.fz")]
+    # the wrench labels (the compensated contact force) climb from the seat's 12 N past 20 N within 0.3 s; the
+    # default operator's ramp (<= 10 N/s) needs >= 0.7 s, and this nominal latch clicks at ≈ 23 N
+    above_seat, above_20 = int(np.argmax(fz > 12.5)), int(np.argmax(fz > 20.0))
+    assert fz.max() > 20.0 and 0 < above_20 - above_seat <= 3 and fz.max() <= FIRM_PRESS_FORCE + 1.0

@@ -220,3 +220,32 @@ def test_seeded_reset_is_deterministic(sessions):
     p = s.task.privileged_state()
     assert {"housing_pos", "housing_quat", "cap_pos", "cap_quat"} <= set(p) and "latched" not in p
     assert np.abs(p["housing_pos"][:2] - np.array([0.50, 0.13])).max() <= 0.03
+
+
+def test_firm_press_ramps_6n_per_step_to_40n_and_still_clicks_on_the_measured_force():
+    from lerobot_ccvla_sim.experts.push_button import F_SEAT, FIRM_PRESS_FORCE, FirmPushButtonExpert
+
+    s = SimSession(PushButtonTask("base", physics_variation="hidden"), SessionConfig(render=False))
+    try:
+        for seed in (3, 4):
+            slow, firm = PushButtonExpert(), FirmPushButtonExpert()
+            m_slow = run_episode(s, slow, np.random.default_rng(seed))
+            m = run_episode(s, firm, np.random.default_rng(seed))
+            # the same operator draws (aim, hover, dwell): only the ramp differs
+            np.testing.assert_array_equal(firm._hover, slow._hover)
+            assert firm._dwell == slow._dwell and firm._rate == 60.0 != slow._rate
+            assert m["success"] == 1.0 and m["protective_stop"] == 0.0, m
+            assert m_slow["success"] == 1.0 and firm.click_kind in ("drop", "bottom")
+            commanded = np.array([row[4] for row in firm.press_log])
+            slow_cmd = np.array([row[4] for row in slow.press_log])
+            push = commanded[commanded > F_SEAT]  # after the seat: the ramp, then the ceiling
+            rise = np.diff(push)
+            assert push.max() <= FIRM_PRESS_FORCE + 1e-9
+            assert np.allclose(rise[push[1:] < FIRM_PRESS_FORCE], 60.0 / s.config.fps)  # 6 N per step
+            assert np.diff(slow_cmd[slow_cmd > F_SEAT]).max() <= 10.0 / s.config.fps + 1e-9  # ≤ 1 N per step
+            # and the firm press clicks sooner
+            assert firm.click_step - firm.press_start_step < slow.click_step - slow.press_start_step
+    finally:
+        s.close()
+    with pytest.raises(ValueError, match="press_rate must be > 0"):
+        PushButtonExpert(press_rate=0.0)

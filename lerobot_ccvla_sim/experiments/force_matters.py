@@ -124,7 +124,7 @@ class Recipe:
     # family → --policy.mask_unforeseen_drop_n (N) of its trainings of those variants (not in it: off)
     mask_unforeseen_drop: dict[str, float] = field(default_factory=dict)
     end_on_success: tuple[str, ...] = ()  # families whose demonstrations end on the task's success frame
-    # family → the scripted operator's expert "module:Class" (ccvla-generate-demos --expert; not in it: default)
+    # family → its scripted operator's expert, "module:Class" (ccvla-generate-demos --expert); others: default
     experts: dict[str, str] = field(default_factory=dict)
 
 
@@ -514,7 +514,7 @@ def add_mask_unforeseen_drop_flag(ap: argparse.ArgumentParser) -> None:
 
 
 def parse_experts(text: str) -> dict[str, str]:
-    """``--expert``: family=module:Class pairs, comma-separated (``pb=lerobot_ccvla_sim.experts....:Class``)."""
+    """``--expert``: comma-separated family=module:Class pairs (``pb=lerobot_ccvla_sim.experts.x:Class``)."""
     out: dict[str, str] = {}
     for item in (v.strip() for v in text.split(",") if v.strip()):
         fam, _, spec = item.partition("=")

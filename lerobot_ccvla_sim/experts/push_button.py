@@ -14,9 +14,10 @@ Phases (one action per policy step, 1/fps s):
    force-demanded z axis of the "variable" mode softens to K_min = 400 N/m before the target moves on; then
    *push*: the pose target moves to ``PRESS_BELOW_LATCH`` (1.5 mm) below the *nominal* latch depth and fz
    ramps at 6–10 N/s (operator-like; ``press_rate`` fixes it) until the click, at most to ``F_MAX`` = 45 N
-   (``press_force`` overrides the ceiling): the press is force-driven, so a latch the cameras cannot see (the hidden variation: 3–9.5 mm,
-   15–35 N) clicks whenever the ramp reaches it. The feed-forward is required: with F_d = 0 the demanded axis
-   would not soften, and at K_min the spring term K·Δx (≈2.6 N) could never reach the ≈23 N latch force.
+   (``press_force`` overrides the ceiling): the press is force-driven, so a latch the cameras cannot see (the
+   hidden variation: 3–9.5 mm, 15–35 N) clicks whenever the ramp reaches it. The feed-forward is required:
+   with F_d = 0 the demanded axis would not soften, and at K_min the spring term K·Δx (≈2.6 N) could never
+   reach the ≈23 N latch force.
    Click detection (armed once the commanded fz ≥ ``ARM_FORCE`` = 16 N): with ``M`` the running maximum of
    the measured fz (the newest block mean of the session's wrench history and its filtered current wrench,
    read once per policy step), the click is the first step at which the newest block mean falls
