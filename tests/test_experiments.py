@@ -175,6 +175,15 @@ def test_force_matters_plan_matches_budgets_and_keeps_eval_seeds_apart(tmp_path)
     plan_eos = force_matters.build_plan(tmp_path, ["pb", "wb"], ["pi0"], r_eos, 50, 1000)
     demos = [s for s in plan_eos if s.name.startswith("demos/")]
     assert [s.cmd.count("--end-on-success") for s in demos] == [0, 1]  # per family, as chosen on validation
+    firm = "lerobot_ccvla_sim.experts.push_button:FirmPushButtonExpert"
+    experts = force_matters.parse_experts(f"pb={firm}")
+    r_firm = force_matters.Recipe(stage1_steps=300, stage2_steps=100, experts=experts)
+    plan_firm = force_matters.build_plan(tmp_path, ["pb", "wb"], ["pi0"], r_firm, 50, 1000)
+    demos = [s for s in plan_firm if s.name.startswith("demos/")]
+    assert [[a for a in s.cmd if a.startswith("--expert")] for s in demos] == [[f"--expert={firm}"], []]
+    for bad in ("xx=a:B", "pb=NoColon", ""):
+        with pytest.raises(argparse.ArgumentTypeError):
+            force_matters.parse_experts(bad)
     assert force_matters.parse_families("all") == tuple(force_matters.FAMILIES)
     assert force_matters.parse_families("wb,pi") == ("wb", "pi")
     with pytest.raises(argparse.ArgumentTypeError):

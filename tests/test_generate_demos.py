@@ -224,7 +224,12 @@ def test_expert_flag_records_the_named_expert_and_refuses_a_bad_one(tmp_path, ca
 
     cfg = validate(
         GenerateConfig(
-            task=TASK, num_episodes=1, root=tmp_path / "x", repo_id=REPO, image_size=IMAGE, expert=FIRM_PB_EXPERT
+            task=TASK,
+            num_episodes=1,
+            root=tmp_path / "x",
+            repo_id=REPO,
+            image_size=IMAGE,
+            expert=FIRM_PB_EXPERT,
         )
     )
     rec = EpisodeRecorder(cfg)
