@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -45,10 +45,11 @@ from lerobot.processor import (
     make_default_policy_processor_steps,
     make_policy_processor_pipelines,
 )
-from lerobot.utils.constants import ACTION, OBS_STATE
+from lerobot.utils.constants import OBS_STATE
 from transformers import ByT5Tokenizer
 
 from lerobot_ccvla import schema
+from lerobot_ccvla.policies.ccvla.action_reference import ActionSliceReferenceStep
 from lerobot_ccvla.policies.ccvla.configuration_ccvla import (
     OBS_TCP_HISTORY,
     OBS_WRENCH_DROP,
@@ -326,7 +327,7 @@ class CCVLAWrenchEventsProcessorStep(ProcessorStep):
 
 @ProcessorStepRegistry.register(name="ccvla_wrench_reference")
 @dataclass
-class CCVLAWrenchReferenceProcessorStep(ObservationProcessorStep):
+class CCVLAWrenchReferenceProcessorStep(ActionSliceReferenceStep):
     """``--policy.relative_wrench``: the current measured wrench in the units of the normalised action.
 
     Writes ``observation.wrench_reference`` ``(B, 6)`` = raw current wrench / (action wrench std + eps), eps
@@ -336,49 +337,17 @@ class CCVLAWrenchReferenceProcessorStep(ObservationProcessorStep):
     ``ccvla_split_state`` (it reads the raw state); off (a no-op) unless ``enabled``.
     """
 
-    enabled: bool = False
-    state_names: list[str] | None = None
-    eps: float = 1e-8
-    stats: dict[str, dict[str, Any]] | None = field(default=None, repr=False)
-    _denom: torch.Tensor | None = field(default=None, init=False, repr=False)
-
-    def __post_init__(self) -> None:
-        if not self.enabled:
-            return
-        names = [str(n) for n in (self.state_names or [])]
-        missing = [n for n in schema.WRENCH_NAMES if n not in names]
-        if missing:
-            raise ValueError(f"ccvla_wrench_reference: observation.state names lack {missing}")
-        self._idx = torch.as_tensor([names.index(n) for n in schema.WRENCH_NAMES])
-        std = ((self.stats or {}).get(ACTION) or {}).get("std")
-        if std is not None:
-            self._denom = (
-                torch.as_tensor(std, dtype=torch.float32).reshape(-1)[schema.WRENCH_SLICE] + self.eps
-            )
+    STEP_NAME: ClassVar[str] = "ccvla_wrench_reference"
+    STATE_NAMES: ClassVar[tuple[str, ...]] = schema.WRENCH_NAMES
+    ACTION_SLICE: ClassVar[slice] = schema.WRENCH_SLICE
 
     def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
         if not self.enabled:
             return observation
-        if self._denom is None:
-            raise ValueError(
-                "ccvla_wrench_reference has no action statistics: build the processors with dataset_stats "
-                "(lerobot-train does) or load them from a checkpoint"
-            )
-        state = torch.as_tensor(observation[OBS_STATE])
-        wrench = state.index_select(-1, self._idx.to(state.device)).float()
+        wrench, denom, _ = self.measured(observation)
         observation = dict(observation)
-        observation[OBS_WRENCH_REFERENCE] = wrench / self._denom.to(wrench.device)
+        observation[OBS_WRENCH_REFERENCE] = wrench / denom
         return observation
-
-    def get_config(self) -> dict[str, Any]:
-        return {"enabled": self.enabled, "state_names": list(self.state_names or []), "eps": self.eps}
-
-    def state_dict(self) -> dict[str, torch.Tensor]:
-        return {} if self._denom is None else {"denom": self._denom.clone()}
-
-    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
-        if "denom" in state:
-            self._denom = torch.as_tensor(state["denom"], dtype=torch.float32).cpu()
 
     def transform_features(
         self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]

@@ -17,16 +17,15 @@ Exact in the normalised action space: the step ``ccvla_position_reference`` writ
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
-import torch
 from lerobot.configs import PipelineFeatureType, PolicyFeature
-from lerobot.processor import ObservationProcessorStep, ProcessorStepRegistry
-from lerobot.utils.constants import ACTION, OBS_STATE
+from lerobot.processor import ProcessorStepRegistry
 from torch import Tensor
 
 from lerobot_ccvla import schema
+from lerobot_ccvla.policies.ccvla.action_reference import ActionSliceReferenceStep
 
 # (B, 3): the TCP position at the chunk's start in the normalised action's units (ccvla_position_reference).
 OBS_POSITION_REFERENCE = "observation.position_reference"
@@ -37,69 +36,34 @@ POSITION = slice(0, 3)  # tcp.x, tcp.y, tcp.z in the action (schema.ACTION_NAMES
 
 @ProcessorStepRegistry.register(name="ccvla_position_reference")
 @dataclass
-class CCVLAPositionReferenceProcessorStep(ObservationProcessorStep):
+class CCVLAPositionReferenceProcessorStep(ActionSliceReferenceStep):
     """Write :data:`OBS_POSITION_REFERENCE` and :data:`OBS_POSITION_GAIN` from the raw state's ``tcp.{x,y,z}``
     and the action statistics (see the module docstring). Runs before ``ccvla_split_state``; a no-op unless
     ``enabled``."""
 
-    enabled: bool = False
-    state_names: list[str] | None = None
+    STEP_NAME: ClassVar[str] = "ccvla_position_reference"
+    STATE_NAMES: ClassVar[tuple[str, ...]] = schema.POSE_NAMES[POSITION]
+    ACTION_SLICE: ClassVar[slice] = POSITION
+    USES_MEAN: ClassVar[bool] = True
+
     scale_m: float = 0.01
-    eps: float = 1e-8
-    stats: dict[str, dict[str, Any]] | None = field(default=None, repr=False)
-    _mean: Tensor | None = field(default=None, init=False, repr=False)
-    _denom: Tensor | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
-        if not self.enabled:
-            return
-        if not self.scale_m > 0:
+        if self.enabled and not self.scale_m > 0:
             raise ValueError(f"ccvla_position_reference: scale_m must be > 0 m, got {self.scale_m!r}")
-        names = [str(n) for n in (self.state_names or [])]
-        wanted = schema.POSE_NAMES[POSITION]
-        missing = [n for n in wanted if n not in names]
-        if missing:
-            raise ValueError(f"ccvla_position_reference: observation.state names lack {missing}")
-        self._idx = torch.as_tensor([names.index(n) for n in wanted])
-        action = (self.stats or {}).get(ACTION) or {}
-        if "mean" in action and "std" in action:
-            self._mean = torch.as_tensor(action["mean"], dtype=torch.float32).reshape(-1)[POSITION].clone()
-            std = torch.as_tensor(action["std"], dtype=torch.float32).reshape(-1)[POSITION]
-            self._denom = std + self.eps
+        super().__post_init__()
 
     def observation(self, observation: dict[str, Any]) -> dict[str, Any]:
         if not self.enabled:
             return observation
-        if self._denom is None or self._mean is None:
-            raise ValueError(
-                "ccvla_position_reference has no action statistics: build the processors with dataset_stats "
-                "(lerobot-train does) or load them from a checkpoint"
-            )
-        state = torch.as_tensor(observation[OBS_STATE])
-        pos = state.index_select(-1, self._idx.to(state.device)).float()
-        mean, denom = self._mean.to(pos.device), self._denom.to(pos.device)
+        pos, denom, mean = self.measured(observation)
         observation = dict(observation)
         observation[OBS_POSITION_REFERENCE] = (pos - mean) / denom
         observation[OBS_POSITION_GAIN] = (denom / self.scale_m).expand_as(pos)
         return observation
 
     def get_config(self) -> dict[str, Any]:
-        return {
-            "enabled": self.enabled,
-            "state_names": list(self.state_names or []),
-            "scale_m": self.scale_m,
-            "eps": self.eps,
-        }
-
-    def state_dict(self) -> dict[str, Tensor]:
-        if self._denom is None or self._mean is None:
-            return {}
-        return {"mean": self._mean.clone(), "denom": self._denom.clone()}
-
-    def load_state_dict(self, state: dict[str, Tensor]) -> None:
-        if "mean" in state and "denom" in state:
-            self._mean = torch.as_tensor(state["mean"], dtype=torch.float32).cpu()
-            self._denom = torch.as_tensor(state["denom"], dtype=torch.float32).cpu()
+        return {**super().get_config(), "scale_m": self.scale_m}
 
     def transform_features(
         self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
