@@ -161,6 +161,19 @@ class InsertPlugExpert(Expert):
         self._t = 0.0
 
     # ------------------------------------------------------------------ policy
+    def _search_xy(self, dt: float) -> np.ndarray:
+        """The search's lateral target (2,) m this step: the spiral around the contact point (``self._t`` is
+        the time in the phase, already advanced by ``dt``)."""
+        turns = SPIRAL_RATE * self._t
+        r = SPIRAL_PITCH * turns
+        if r > SPIRAL_MAX_R:  # start over, half a turn rotated
+            self._t = 0.0
+            self._phase_offset += math.pi
+            turns, r = 0.0, 0.0
+        th = 2 * math.pi * turns + self._phase_offset
+        self.spiral_r = max(self.spiral_r, r)
+        return self.contact_xy + r * np.array([math.cos(th), math.sin(th)])
+
     def act(self, session: SimSession) -> np.ndarray:
         dt = 1.0 / self.fps
         self._t += dt
@@ -192,16 +205,7 @@ class InsertPlugExpert(Expert):
         elif self.phase == "search":
             wrench[2] = F_SEARCH
             self.search_time += dt
-            turns = SPIRAL_RATE * self._t
-            r = SPIRAL_PITCH * turns
-            if r > SPIRAL_MAX_R:  # start over, half a turn rotated
-                self._t = 0.0
-                self._phase_offset += math.pi
-                turns, r = 0.0, 0.0
-            th = 2 * math.pi * turns + self._phase_offset
-            self.spiral_r = max(self.spiral_r, r)
-            cx, cy = self.contact_xy
-            self._target = np.array([cx + r * math.cos(th), cy + r * math.sin(th), self.z_contact - 0.001])
+            self._target = np.array([*self._search_xy(dt), self.z_contact - 0.001])
             if pos[2] < self.z_contact - DROP:
                 self._target = np.array([pos[0], pos[1], self.z_contact - 0.001])
                 self._goto("push")
@@ -227,3 +231,46 @@ class InsertPlugExpert(Expert):
             }
         )
         return action_from_pose(self._target, quat, self.grip, wrench)
+
+
+HOP_S = 0.5  # s per hop of HoppingInsertPlugExpert's search (= 5 actions at 10 fps, one policy inference)
+HOP_MAX = 0.012  # m, its longest hop (a goal further from the previous one is drawn again)
+
+
+class HoppingInsertPlugExpert(InsertPlugExpert):
+    """PI expert whose search has no memory: random hops over the face instead of the spiral.
+
+    Every ``HOP_S`` (0.5 s) the lateral target starts moving in a straight line, at constant speed, to a new
+    goal drawn uniformly in the ``SPIRAL_MAX_R`` (9 mm) disc around the contact point, at most ``HOP_MAX``
+    (12 mm) from the previous goal; everything else (approach, descent, settle, the drop test, push, hold, the
+    normal force) is :class:`InsertPlugExpert`'s.
+
+    Why: the spiral's next target depends on how long the search has run, which a policy that sees the
+    present state and 1 s of force cannot know, so a trained policy's "search" is the jitter of its sampled
+    chunks (stop 28: it wanders at 5–7 mm/s against the spiral's 2.9 mm/s). A hop's next goal depends on
+    nothing but the contact point: the demonstrated chunks are samples from one fixed distribution, which a
+    flow-matching policy can learn to sample. The hop rng is drawn from the episode rng after
+    :meth:`InsertPlugExpert.reset`'s draws, so the approach is the spiral expert's. Select it with
+    ``--teleop.expert=lerobot_ccvla_sim.experts.insert_plug:HoppingInsertPlugExpert`` (lerobot-record) or
+    ``ccvla-generate-demos --expert`` (the same string).
+    """
+
+    def reset(self, session: SimSession, rng: np.random.Generator) -> None:
+        super().reset(session, rng)
+        self._hop_rng = np.random.default_rng(int(rng.integers(1 << 62)))
+        self._hop_t = HOP_S  # a new hop at the search's first step
+        self._hop_from = self._hop_to = None
+
+    def _search_xy(self, dt: float) -> np.ndarray:
+        if self._hop_to is None or self._hop_t >= HOP_S - 1e-9:
+            start = self._target[:2].copy() if self._hop_to is None else self._hop_to
+            while True:
+                r = SPIRAL_MAX_R * math.sqrt(self._hop_rng.uniform())
+                th = self._hop_rng.uniform(0.0, 2 * math.pi)
+                goal = self.contact_xy + r * np.array([math.cos(th), math.sin(th)])
+                if float(np.linalg.norm(goal - start)) <= HOP_MAX:
+                    break
+            self._hop_from, self._hop_to, self._hop_t = start, goal, 0.0
+            self.spiral_r = max(self.spiral_r, float(np.linalg.norm(goal - self.contact_xy)))
+        self._hop_t += dt
+        return self._hop_from + min(1.0, self._hop_t / HOP_S) * (self._hop_to - self._hop_from)
