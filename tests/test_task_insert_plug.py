@@ -173,3 +173,37 @@ def test_seeded_reset_is_deterministic(pro: SimSession) -> None:
     a, b, c = snapshot(7), snapshot(7), snapshot(8)
     np.testing.assert_array_equal(a, b)
     assert np.abs(a - c).max() > 1e-3
+
+
+def test_hopping_search_is_memoryless_hops_in_the_disc_and_finds_the_hidden_holes() -> None:
+    from lerobot_ccvla_sim.experts.insert_plug import HOP_MAX, HOP_S, SPIRAL_MAX_R, HoppingInsertPlugExpert
+
+    s = SimSession(InsertPlugTask("base", physics_variation="hidden"), SessionConfig(render=False))
+    try:
+        for seed in (2, 3):
+            spiral = InsertPlugExpert()
+            s.reset(np.random.default_rng(seed))
+            spiral.reset(s, s.operator_rng)
+            expert = HoppingInsertPlugExpert()
+            s.reset(np.random.default_rng(seed))
+            expert.reset(s, s.operator_rng)
+            np.testing.assert_array_equal(expert.above, spiral.above)  # the same approach as the spiral expert
+            targets = []
+            for _ in range(s.task.info.max_steps):
+                s.apply_action(expert.act(s))
+                if expert.log[-1]["phase"] == "search":
+                    targets.append(expert._target[:2].copy())
+                if s.protective_stop or (expert.done and s.task.is_success()):
+                    break
+            assert s.task.is_success() and not s.protective_stop, (seed, expert.phase)
+            xy = np.array(targets) - expert.contact_xy
+            assert len(xy) >= 2 * round(HOP_S * s.config.fps)  # it had to search (the hidden offset)
+            assert np.linalg.norm(xy, axis=1).max() <= SPIRAL_MAX_R + 1e-9
+            steps = np.linalg.norm(np.diff(xy, axis=0), axis=1)
+            per_hop = round(HOP_S * s.config.fps)
+            hops = steps[: len(steps) // per_hop * per_hop].reshape(-1, per_hop)
+            # straight lines at constant speed within a hop, the speed changes from hop to hop
+            np.testing.assert_allclose(hops[:, 1:], hops[:, :1].repeat(per_hop - 1, axis=1), atol=1e-9)
+            assert hops[:, 0].max() * per_hop <= HOP_MAX + 1e-9 and np.ptp(hops[:, 0]) > 1e-4
+    finally:
+        s.close()

@@ -280,6 +280,8 @@ class FirmPushButtonExpert(PushButtonExpert):
     40 N in every episode after half a second, whatever the hidden latch force (15–35 N), and the click still
     comes from the measured force (the drop or bottom-out tests of :class:`PushButtonExpert`). Approach,
     descent, seat, release and withdraw are unchanged, as are the scenes (every random draw is the same).
+    Measured (stop 30, README): CC-VLA trained on 50 of its demonstrations reaches 6 % on PB-base validation
+    against 22–32 % with the default operator's, so the recipe keeps the default.
     Select it with ``--teleop.expert=lerobot_ccvla_sim.experts.push_button:FirmPushButtonExpert``
     (lerobot-record) or ``ccvla-generate-demos --expert`` (the same string).
     """
