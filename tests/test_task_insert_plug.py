@@ -187,7 +187,7 @@ def test_hopping_search_is_memoryless_hops_in_the_disc_and_finds_the_hidden_hole
             expert = HoppingInsertPlugExpert()
             s.reset(np.random.default_rng(seed))
             expert.reset(s, s.operator_rng)
-            np.testing.assert_array_equal(expert.above, spiral.above)  # the same approach as the spiral expert
+            np.testing.assert_array_equal(expert.above, spiral.above)  # the spiral expert's approach
             targets = []
             for _ in range(s.task.info.max_steps):
                 s.apply_action(expert.act(s))
