@@ -34,7 +34,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from lerobot_ccvla.policies.ccvla.configuration_ccvla import VARIANTS
+from lerobot_ccvla.policies.ccvla.configuration_ccvla import has_history_encoder
 from lerobot_ccvla_sim.experiments.pipeline import Step, StepFailed, console_script, describe, run_steps
 from lerobot_ccvla_sim.experiments.results import discover, format_table
 
@@ -182,7 +182,7 @@ def ccvla_policy_args(
         f"--policy.relative_wrench={str(r.relative_wrench and variant != 'pi0').lower()}",
         # only when on, so the commands (and done markers) of runs without it stay as they were
         *([f"--policy.mask_unforeseen_drop_n={mask:g}"] if mask and variant != "pi0" else []),
-        *(["--policy.tcp_history=true"] if r.tcp_history and VARIANTS[variant][1] else []),
+        *(["--policy.tcp_history=true"] if r.tcp_history and has_history_encoder(variant) else []),
         *(["--policy.relative_position=true"] if r.relative_position else []),
     ]
 

@@ -47,6 +47,11 @@ VARIANTS: dict[str, tuple[bool, bool, bool, bool]] = {
 }
 
 
+def has_history_encoder(variant: str) -> bool:
+    """Whether ``variant`` (a key of :data:`VARIANTS`) has the historical force encoder (in both stages)."""
+    return VARIANTS[variant][1]
+
+
 STAGE2_TRAINABLE = ("expert", "new", "all")  # what stage II trains (see CCVLAConfig.stage2_trainable)
 # what the MoE router sees besides the force tokens: the pooled VLM output (the paper's fused feature) or, as
 # an ablation, the pooled prefix input embeddings (image + language tokens before the VLM)
@@ -235,10 +240,10 @@ class CCVLAConfig(PI0Config):
         for name in ("moe_balance_loss_weight", "moe_z_loss_weight", "wrench_loss_weight"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        if self.tcp_history and not VARIANTS[self.variant][1]:
+        if self.tcp_history and not has_history_encoder(self.variant):
             raise ValueError(
                 f"tcp_history feeds the history encoder, which variant {self.variant!r} does not have; use "
-                f"a variant with it ({', '.join(v for v, f in VARIANTS.items() if f[1])}) or drop "
+                f"a variant with it ({', '.join(v for v in VARIANTS if has_history_encoder(v))}) or drop "
                 "--policy.tcp_history"
             )
         floors = ("force_scale_floor", "torque_scale_floor", "pose_scale_floor", "state_clip_sigma")
@@ -313,7 +318,7 @@ class CCVLAConfig(PI0Config):
     @property
     def use_history_encoder(self) -> bool:
         """Whether the historical force-sequence encoder is part of the model."""
-        return self.force_modules_enabled and VARIANTS[self.variant][1]
+        return self.force_modules_enabled and has_history_encoder(self.variant)
 
     @property
     def state_includes_wrench(self) -> bool:
