@@ -49,6 +49,13 @@ def test_experts_benchmark(capsys):
     experts.main(["--episodes", "1", "--tasks", "pb_base"])
     out = capsys.readouterr().out
     assert "| condition | success |" in out and "| pb_base |" in out
+    firm = "lerobot_ccvla_sim.experts.push_button:FirmPushButtonExpert"
+    experts.main(["--episodes", "1", "--tasks", "pb_base", "--expert", firm])
+    out = capsys.readouterr().out
+    assert f"expert {firm}" in out and "| pb_base | 100 % |" in out
+    with pytest.raises(SystemExit):
+        experts.main(["--episodes", "1", "--tasks", "pb_base", "--expert", "numpy:ndarray"])
+    assert "not a lerobot_ccvla_sim.experts.base.Expert" in capsys.readouterr().err
 
 
 def test_blind_baseline_benchmark(capsys):
