@@ -168,9 +168,6 @@ class GenerationReport:
 
 
 # ---------------------------------------------------------------------------------------------- validation
-FIRM_PB_EXPERT = "lerobot_ccvla_sim.experts.push_button:FirmPushButtonExpert"
-
-
 def check_demo_seed(seed: int) -> None:
     """Raise :class:`SeedRangeError` unless ``seed`` is a demonstration seed (see the module docstring)."""
     if not isinstance(seed, int) or isinstance(seed, bool) or seed not in DEMO_SEEDS:
@@ -193,19 +190,12 @@ def default_max_episode_s(task: str) -> float:
 
 def check_expert(spec: str) -> str | None:
     """``None`` if ``spec`` ("module:Class") names a scripted expert class, else why not (for --expert)."""
-    import importlib
+    from lerobot_ccvla_sim.experts import expert_class
 
-    from lerobot_ccvla_sim.experts.base import Expert
-
-    module, sep, name = spec.partition(":")
-    if not (module and sep and name):
-        return f"--expert {spec!r} must be 'module:Class', e.g. {FIRM_PB_EXPERT}"
     try:
-        cls = getattr(importlib.import_module(module), name)
-    except (ImportError, AttributeError) as e:
-        return f"--expert {spec!r} cannot be imported ({e})"
-    if not (isinstance(cls, type) and issubclass(cls, Expert)):
-        return f"--expert {spec!r} is not a lerobot_ccvla_sim.experts.base.Expert subclass"
+        expert_class(spec)
+    except ValueError as e:
+        return f"--expert {e}"
     return None
 
 

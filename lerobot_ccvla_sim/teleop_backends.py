@@ -257,8 +257,7 @@ def make_expert(task_id: str, name: str | None = None) -> Expert:
 
     try:
         if name:
-            module, _, cls = name.partition(":")
-            return getattr(importlib.import_module(module), cls)()
+            return experts.expert_class(name)()
         return experts.make_expert(task_id)
     except (ImportError, AttributeError, KeyError, ValueError) as e:
         raise BackendUnavailable(

@@ -206,7 +206,6 @@ def test_bad_input_names_the_fix(tmp_path, capsys):
 def test_expert_flag_records_the_named_expert_and_refuses_a_bad_one(tmp_path, capsys):
     from lerobot_ccvla_sim.experts.push_button import FIRM_PRESS_FORCE, FirmPushButtonExpert
     from lerobot_ccvla_sim.generate_demos import (
-        FIRM_PB_EXPERT,
         EpisodeRecorder,
         GenerateConfig,
         check_expert,
@@ -214,7 +213,8 @@ def test_expert_flag_records_the_named_expert_and_refuses_a_bad_one(tmp_path, ca
         validate,
     )
 
-    assert check_expert(FIRM_PB_EXPERT) is None
+    firm = "lerobot_ccvla_sim.experts.push_button:FirmPushButtonExpert"
+    assert check_expert(firm) is None
     assert "must be 'module:Class'" in check_expert("FirmPushButtonExpert")
     assert "cannot be imported" in check_expert("lerobot_ccvla_sim.experts.push_button:NoSuchExpert")
     assert "not a lerobot_ccvla_sim.experts.base.Expert" in check_expert("numpy:ndarray")
@@ -229,7 +229,7 @@ def test_expert_flag_records_the_named_expert_and_refuses_a_bad_one(tmp_path, ca
             root=tmp_path / "x",
             repo_id=REPO,
             image_size=IMAGE,
-            expert=FIRM_PB_EXPERT,
+            expert=firm,
         )
     )
     rec = EpisodeRecorder(cfg)

@@ -14,14 +14,13 @@ expert class (e.g. ``lerobot_ccvla_sim.experts.insert_plug:HoppingInsertPlugExpe
 from __future__ import annotations
 
 import argparse
-import importlib
 import time
 from collections.abc import Callable
 
 import numpy as np
 from tqdm import tqdm
 
-from lerobot_ccvla_sim.experts import Expert, make_expert, run_episode
+from lerobot_ccvla_sim.experts import Expert, expert_class, make_expert, run_episode
 from lerobot_ccvla_sim.metrics_log import summarize
 from lerobot_ccvla_sim.session import SessionConfig, SimSession
 from lerobot_ccvla_sim.tasks import PHYSICS_VARIATIONS, available_tasks, make_task
@@ -39,16 +38,11 @@ SHOWN = (
 
 
 def expert_factory(spec: str | None) -> Callable[[str], Expert]:
-    """``task_id → expert``: the task family's default (``spec`` None) or the ``"module:Class"`` named."""
+    """``task_id → expert``: the task family's default (``spec`` None) or the ``"module:Class"`` named
+    (ValueError if it names none)."""
     if spec is None:
         return make_expert
-    from lerobot_ccvla_sim.generate_demos import check_expert
-
-    reason = check_expert(spec)
-    if reason:
-        raise ValueError(reason)
-    module, _, name = spec.partition(":")
-    cls = getattr(importlib.import_module(module), name)
+    cls = expert_class(spec)
     return lambda task_id: cls()
 
 

@@ -14,6 +14,25 @@ EXPERT_CLASSES: dict[str, tuple[str, str]] = {
 }
 
 
+def expert_class(spec: str) -> type[Expert]:
+    """The expert class that ``spec`` = ``"module:Class"`` names (``--expert``, ``--teleop.expert``).
+
+    Raises ValueError saying what is wrong: not of that form, not importable, or not an :class:`Expert`."""
+    module, sep, name = spec.partition(":")
+    if not (module and sep and name):
+        raise ValueError(
+            f"{spec!r} must be 'module:Class', e.g. "
+            "lerobot_ccvla_sim.experts.push_button:FirmPushButtonExpert"
+        )
+    try:
+        cls = getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as e:
+        raise ValueError(f"{spec!r} cannot be imported ({e})") from None
+    if not (isinstance(cls, type) and issubclass(cls, Expert)):
+        raise ValueError(f"{spec!r} is not a lerobot_ccvla_sim.experts.base.Expert subclass")
+    return cls
+
+
 def make_expert(task_id: str, **kwargs) -> Expert:
     """The scripted expert of a task condition (``"wb_base"``, ``"PI-pro"`` ...), built with ``kwargs``."""
     from lerobot_ccvla_sim.tasks import canonical_task_id

@@ -274,11 +274,12 @@ class FirmPushButtonExpert(PushButtonExpert):
     """A firm press: the push ramps at ``FIRM_PRESS_RATE`` (60 N/s) to ``FIRM_PRESS_FORCE`` (40 N) and holds
     it until the click, instead of the operator's slow 6–10 N/s ramp to 45 N.
 
-    Why (a demonstration a learned policy can imitate): with the slow ramp the commanded force of the next
-    steps is the measured force plus 0.6–1 N per step, a smaller increment than a tiny policy's error on it,
-    so a policy that predicts "about the force I feel" stalls below the latch. Here the command is the same
-    40 N in every episode after half a second, whatever the hidden latch force (15–35 N), and the click still
-    comes from the measured force (the drop or bottom-out tests of :class:`PushButtonExpert`). Approach,
+    Why (a demonstration a learned policy might imitate): the recorded force label is the compensated
+    contact force, which under the slow ramp is the force measured now plus 0.6–1 N per frame, a smaller
+    increment than a tiny policy's error on it, so a policy that predicts "about the force I feel" stalls
+    below the latch. Here the labels climb ≈ 6 N per frame to the latch, whatever the hidden latch force
+    (15–35 N), and the click still comes from the measured force (the drop or bottom-out tests of
+    :class:`PushButtonExpert`). Approach,
     descent, seat, release and withdraw are unchanged, as are the scenes (every random draw is the same).
     Measured (stop 30, README): CC-VLA trained on 50 of its demonstrations reaches 6 % on PB-base validation
     against 22–32 % with the default operator's, so the recipe keeps the default.
