@@ -346,6 +346,11 @@ def _existing_dataset(cfg: GenerateConfig, features: dict[str, dict]) -> tuple[i
         info = json.loads(gen_file.read_text())
         if info.get("seed") != cfg.seed:
             problems.append(f"seed {info.get('seed')} (pass --seed {info.get('seed')})")
+        if info.get("expert") != cfg.expert:  # None = the task family's default expert
+            was = info.get("expert")
+            problems.append(
+                f"expert {was or 'the default'} (" + (f"pass --expert {was})" if was else "drop --expert)")
+            )
         previous = list(info.get("episodes", []))
     else:
         logger.warning(

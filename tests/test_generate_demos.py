@@ -145,6 +145,11 @@ def test_resume_appends_the_next_scene_and_keeps_finished_episodes(both):
         )
     with pytest.raises(GenerationError, match="pass --seed 0"):
         generate(GenerateConfig(task=TASK, num_episodes=1, root=gen_root, repo_id=REPO, seed=7, resume=True))
+    firm = "lerobot_ccvla_sim.experts.push_button:FirmPushButtonExpert"
+    with pytest.raises(GenerationError, match=r"expert the default \(drop --expert\)"):
+        generate(
+            GenerateConfig(task=TASK, num_episodes=1, root=gen_root, repo_id=REPO, resume=True, expert=firm)
+        )
     proc = _generate(
         tmp, gen_root, "--num-episodes", "1", "--max-episode-s", "1", "--workers", "1", "--resume"
     )
