@@ -126,6 +126,7 @@ class Recipe:
     end_on_success: tuple[str, ...] = ()  # families whose demonstrations end on the task's success frame
     # family → its scripted operator's expert, "module:Class" (ccvla-generate-demos --expert); others: default
     experts: dict[str, str] = field(default_factory=dict)
+    ema_decay: float | None = None  # --policy.ema_decay of every training (None: off)
 
 
 def demo_step(work: Path, fam_id: str, fam: Family, r: Recipe) -> Step:
@@ -184,6 +185,7 @@ def ccvla_policy_args(
         *([f"--policy.mask_unforeseen_drop_n={mask:g}"] if mask and variant != "pi0" else []),
         *(["--policy.tcp_history=true"] if r.tcp_history and has_history_encoder(variant) else []),
         *(["--policy.relative_position=true"] if r.relative_position else []),
+        *([f"--policy.ema_decay={r.ema_decay:g}"] if r.ema_decay is not None else []),
     ]
 
 
@@ -606,6 +608,13 @@ def main(argv: list[str] | None = None) -> int:
     add_end_on_success_flag(ap)
     add_mask_unforeseen_drop_flag(ap)
     ap.add_argument(
+        "--ema-decay",
+        type=float,
+        default=None,
+        help="every training keeps an EMA of its weights with this decay and saves it (--policy.ema_decay; "
+        "openpi's pi0 uses 0.99); default off",
+    )
+    ap.add_argument(
         "--expert",
         type=parse_experts,
         default={},
@@ -656,6 +665,7 @@ def main(argv: list[str] | None = None) -> int:
         mask_unforeseen_drop={**VALIDATED_MASK_UNFORESEEN_DROP, **(args.mask_unforeseen_drop or {})},
         end_on_success=args.end_on_success,
         experts=args.expert,
+        ema_decay=args.ema_decay,
     )
     work = args.work_dir.resolve()
     noise_scales, smoothing, n_action_steps, chunk_blend, replan_on_drop = sampling_with_defaults(

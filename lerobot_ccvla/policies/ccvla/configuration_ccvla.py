@@ -25,6 +25,7 @@ from lerobot_ccvla import schema
 from lerobot_ccvla.policies.ccvla.chunk_blending import check_chunk_blend
 from lerobot_ccvla.policies.ccvla.chunk_smoothing import check_sampling_flags
 from lerobot_ccvla.policies.ccvla.presets import resolve_preset_inputs
+from lerobot_ccvla.policies.ccvla.weight_ema import check_ema_decay
 
 # The (h, 6) wrench history written by the ccvla_split_state processor step, normalised.
 OBS_WRENCH_HISTORY = "observation.wrench_history"
@@ -148,6 +149,8 @@ class CCVLAConfig(PI0Config):
     relative_position_scale_m: float = 0.01
     # Training: mask chunk targets after a force drop > this (N/frame) unseen in the observation (0 = off).
     mask_unforeseen_drop_n: float = 0.0
+    # Training: an EMA of the trainable weights with this decay, saved as the model (openpi 0.99; None = off).
+    ema_decay: float | None = None
 
     # Normalisation-scale floor of force channels (N), for the state's wrench and the history.
     force_scale_floor: float = 2.0
@@ -268,6 +271,7 @@ class CCVLAConfig(PI0Config):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name}={value!r} must be a finite force in N, >= 0 (0 = off)")
+        check_ema_decay(self.ema_decay)
         if self.relative_wrench and not (self.state_includes_wrench or self.uses_fvlmoe):
             raise ValueError(
                 f"relative_wrench needs a variant that sees the current wrench; {self.variant!r} does not "

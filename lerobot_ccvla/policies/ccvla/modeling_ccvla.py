@@ -78,6 +78,7 @@ from lerobot_ccvla.policies.ccvla.moe import FusionMoEResidualLinear, MoEResidua
 from lerobot_ccvla.policies.ccvla.presets import PRESETS, build_backbone
 from lerobot_ccvla.policies.ccvla.relative_position import position_chunk_absolute, position_targets_relative
 from lerobot_ccvla.policies.ccvla.relative_wrench import wrench_chunk_absolute, wrench_targets_relative
+from lerobot_ccvla.policies.ccvla.weight_ema import WeightEMAPolicyMixin
 from lerobot_ccvla.policies.ccvla.wrench_events import DropReplanTrigger
 
 logger = logging.getLogger(__name__)
@@ -336,7 +337,7 @@ class CCVLAPytorch(PI0Pytorch):
         return embs, pad_masks, att_masks, adarms_cond
 
 
-class CCVLAPolicy(PI0Policy):
+class CCVLAPolicy(WeightEMAPolicyMixin, PI0Policy):
     """CC-VLA policy (``--policy.type=ccvla``): pi0 + force history encoder + sparse-MoE fusion."""
 
     config_class = CCVLAConfig
@@ -480,6 +481,7 @@ class CCVLAPolicy(PI0Policy):
         policy.load_report = policy.load_weights(
             pretrained_name_or_path, allow_partial=not strict, **cached_kwargs
         )
+        policy.stash_online_weights(Path(pretrained_name_or_path))  # for lerobot-train --resume
         policy.to(config.device)
         policy.eval()
         return policy
