@@ -417,3 +417,15 @@ def test_force_matters_eval_replan_on_drop_goes_to_the_force_seeing_methods_and_
     assert force_matters.parse_replan_on_drop("2.5") == dict.fromkeys(force_matters.FAMILIES, 2.5)
     with pytest.raises(argparse.ArgumentTypeError, match=">= 0"):
         force_matters.parse_replan_on_drop("pb=-1")
+
+
+def test_force_matters_ema_decay_reaches_every_training_and_is_off_by_default(tmp_path):
+    def train_cmds(r: force_matters.Recipe) -> dict[str, list[str]]:
+        methods = list(force_matters.METHODS)
+        steps = force_matters.build_plan(tmp_path, ["pb"], methods, r, 50, 1000, ["pb_base"])
+        return {s.name: s.cmd for s in steps if s.name.startswith("train/")}
+
+    on = train_cmds(force_matters.Recipe(ema_decay=0.999))
+    assert len(on) == 4 and all("--policy.ema_decay=0.999" in cmd for cmd in on.values())  # matched recipes
+    off = train_cmds(force_matters.Recipe())
+    assert not any(a.startswith("--policy.ema_decay") for cmd in off.values() for a in cmd)
