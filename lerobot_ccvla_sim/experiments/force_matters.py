@@ -31,102 +31,44 @@ from __future__ import annotations
 import argparse
 import shutil
 import sys
-from dataclasses import dataclass, field
 from pathlib import Path
 
 from lerobot_ccvla.policies.ccvla.configuration_ccvla import has_history_encoder
+from lerobot_ccvla_sim.experiments.force_matters_flags import (  # noqa: F401 - also re-exported
+    add_chunk_blend_flag,
+    add_end_on_success_flag,
+    add_mask_unforeseen_drop_flag,
+    add_n_action_steps_flag,
+    add_replan_on_drop_flag,
+    check_n_action_steps,
+    csv_choices,
+    parse_chunk_blend,
+    parse_experts,
+    parse_families,
+    parse_n_action_steps,
+    parse_noise_scales,
+    parse_replan_on_drop,
+    parse_smoothing,
+)
 from lerobot_ccvla_sim.experiments.pipeline import Step, StepFailed, console_script, describe, run_steps
+from lerobot_ccvla_sim.experiments.recipe import (  # noqa: F401 - also re-exported
+    DEMO_S_PER_EPISODE,
+    EVAL_S_PER_EPISODE,
+    FAMILIES,
+    METHODS,
+    TRAIN_S_PER_STEP,
+    VALIDATED_CHUNK_BLEND,
+    VALIDATED_END_ON_SUCCESS,
+    VALIDATED_MASK_UNFORESEEN_DROP,
+    VALIDATED_N_ACTION_STEPS,
+    VALIDATED_NOISE_SCALES,
+    VALIDATED_REPLAN_ON_DROP,
+    VALIDATED_SMOOTHING,
+    Family,
+    Recipe,
+    sampling_with_defaults,
+)
 from lerobot_ccvla_sim.experiments.results import discover, format_table
-
-
-@dataclass(frozen=True)
-class Family:
-    """A task family: the condition its demonstrations come from and the conditions it is evaluated on."""
-
-    demo_task: str
-    demos: int
-    eval_conditions: tuple[str, ...]
-
-
-FAMILIES: dict[str, Family] = {
-    "pb": Family("pb_base", 50, ("pb_base", "pb_ood")),
-    "pi": Family("pi_base", 100, ("pi_base", "pi_pro")),
-    "ow": Family("ow_base", 50, ("ow_base",)),
-    "wb": Family("wb_base", 50, ("wb_base", "wb_ood")),
-}
-METHODS = ("ccvla", "pi0", "pi0_force")
-
-# Chosen per family on the validation seeds 5000–5049, never on the reported ones (README "Results"): the
-# evaluation sampling of the π0-family policies (--policy.inference_noise_scale, --policy.chunk_smoothing) and
-# which families' demonstrations end on success. The CLIs use them unless a flag says otherwise.
-VALIDATED_NOISE_SCALES: dict[str, float] = {"pb": 1.0, "pi": 0.5, "ow": 0.0, "wb": 0.0}
-VALIDATED_SMOOTHING: dict[str, int] = {"pb": 7, "ow": 7, "wb": 7}
-VALIDATED_END_ON_SUCCESS: tuple[str, ...] = ("wb",)
-# --policy.n_action_steps at evaluation (actions run per inference; not in it: the recipe's, set in training)
-VALIDATED_N_ACTION_STEPS: dict[str, int] = {}
-# --policy.chunk_blend at evaluation (actions over which a replan's chunk is cross-faded in; not in it: off).
-# Validation (stop 26): OW 28 → 54 (5) → 80 % (10), PI 32 → 40 (5) / 42 % (10), WB 96 → 94 % (5) with the
-# force error 8.6 → 6.3 %; PB 8 → 0 % (5: no latch), so PB stays off. Stop 27: OW 88 % at 15 (the largest for
-# 20-step chunks at 5 actions per inference), WB 92 % at 10 (not higher than 5's 94 %).
-VALIDATED_CHUNK_BLEND: dict[str, int] = {"ow": 15, "pi": 10, "wb": 5}
-# --policy.replan_on_drop_n at evaluation (N: a force drop that shows empties the queue and replans; not in
-# it: off). Only the methods that see the wrench get it (π0 without force must not be scheduled by force).
-# Training: --policy.mask_unforeseen_drop_n (N) per family, for the same variants. Validation (stop 27, PB,
-# the stop-25 demonstrations): 8 % (neither) → 20 % (mask; stops 24 %) → 34 % (both; stops 6 %).
-VALIDATED_REPLAN_ON_DROP: dict[str, float] = {"pb": 4.0}
-VALIDATED_MASK_UNFORESEEN_DROP: dict[str, float] = {"pb": 4.0}
-
-
-def sampling_with_defaults(
-    noise_scales: dict[str, float] | None,
-    smoothing: dict[str, int] | None,
-    n_action_steps: dict[str, int] | None = None,
-    chunk_blend: dict[str, int] | None = None,
-    replan_on_drop: dict[str, float] | None = None,
-) -> tuple[dict[str, float], dict[str, int], dict[str, int], dict[str, int], dict[str, float]]:
-    """The validated per-family sampling (start-noise std, chunk smoothing, actions per inference, chunk
-    cross-fade, replanning on a force drop), overridden family by family by what the flags gave."""
-    return (
-        {**VALIDATED_NOISE_SCALES, **(noise_scales or {})},
-        {**VALIDATED_SMOOTHING, **(smoothing or {})},
-        {**VALIDATED_N_ACTION_STEPS, **(n_action_steps or {})},
-        {**VALIDATED_CHUNK_BLEND, **(chunk_blend or {})},
-        {**VALIDATED_REPLAN_ON_DROP, **(replan_on_drop or {})},
-    )
-
-
-# Planned wall times on two cores, measured on this recipe (s per unit).
-TRAIN_S_PER_STEP = 0.2
-EVAL_S_PER_EPISODE = {"pb": 3.0, "pi": 6.0, "ow": 7.0, "wb": 6.0}
-DEMO_S_PER_EPISODE = {"pb": 1.0, "pi": 1.5, "ow": 2.0, "wb": 2.0}
-
-
-@dataclass
-class Recipe:
-    """The training recipe shared by every method (CLI flags of this module)."""
-
-    model_size: str = "tiny"
-    lr: float = 1e-3
-    decay_lr: float = 1e-4
-    warmup_steps: int = 200
-    chunk_size: int = 20
-    n_action_steps: int = 5
-    batch_size: int = 8
-    stage1_steps: int = 2000
-    stage2_steps: int = 1000
-    num_workers: int = 1
-    history_len: int = 10  # wrench-history entries (dataset, policy, env)
-    history_period_s: float = 0.1  # one history block mean (s): 10 × 0.1 s = the last second
-    tcp_history: bool = False  # record the TCP history; the variants with a history encoder read it
-    relative_position: bool = False  # --policy.relative_position for every method (an action representation)
-    wrench_label_lead: int = 0  # frames the wrench targets lead the pose targets (--policy.wrench_label_lead)
-    relative_wrench: bool = False  # --policy.relative_wrench for the variants that see the wrench (not π0)
-    # family → --policy.mask_unforeseen_drop_n (N) of its trainings of those variants (not in it: off)
-    mask_unforeseen_drop: dict[str, float] = field(default_factory=dict)
-    end_on_success: tuple[str, ...] = ()  # families whose demonstrations end on the task's success frame
-    # family → its scripted operator's expert, "module:Class" (ccvla-generate-demos --expert); others: default
-    experts: dict[str, str] = field(default_factory=dict)
-    ema_decay: float | None = None  # --policy.ema_decay of every training (None: off)
 
 
 def demo_step(work: Path, fam_id: str, fam: Family, r: Recipe) -> Step:
@@ -364,192 +306,6 @@ def build_plan(
                         )
                     )
     return steps
-
-
-def parse_smoothing(text: str) -> dict[str, int]:
-    """``--eval-chunk-smoothing``: one odd window for all families (``7``) or family=window pairs (0: off)."""
-    out = parse_noise_scales(text)
-    bad = {k: v for k, v in out.items() if v != 0 and not (v == int(v) and int(v) % 2 == 1 and v >= 3)}
-    if bad:
-        raise argparse.ArgumentTypeError(f"{text!r}: windows must be 0 (off) or odd integers >= 3, got {bad}")
-    return {k: int(v) for k, v in out.items()}
-
-
-def parse_n_action_steps(text: str) -> dict[str, int]:
-    """``--eval-n-action-steps``: one count for all families (``1``) or family=count pairs (``pb=1,pi=2``)."""
-    out = parse_noise_scales(text)
-    bad = {k: v for k, v in out.items() if not (v == int(v) and v >= 1)}
-    if bad:
-        raise argparse.ArgumentTypeError(f"{text!r}: actions per inference must be integers >= 1, got {bad}")
-    return {k: int(v) for k, v in out.items()}
-
-
-def add_n_action_steps_flag(ap: argparse.ArgumentParser) -> None:
-    """``--eval-n-action-steps`` (family → ``--policy.n_action_steps`` of its evaluations), shared with
-    ``reproduce``."""
-    validated = ",".join(f"{k}={v}" for k, v in VALIDATED_N_ACTION_STEPS.items()) or "none"
-    ap.add_argument(
-        "--eval-n-action-steps",
-        type=parse_n_action_steps,
-        default=None,
-        help="lerobot-eval --policy.n_action_steps (actions run per inference, <= the chunk): one count or "
-        f"family=count pairs (families not given: the validated {validated}, others the recipe's); choose "
-        "it on validation seeds like the noise scale",
-    )
-
-
-def parse_chunk_blend(text: str) -> dict[str, int]:
-    """``--eval-chunk-blend``: one count for all families (``5``) or family=count pairs (0: off)."""
-    out = parse_noise_scales(text)
-    bad = {k: v for k, v in out.items() if not (v == int(v) and v >= 0)}
-    if bad:
-        raise argparse.ArgumentTypeError(f"{text!r}: blend lengths must be integers >= 0, got {bad}")
-    return {k: int(v) for k, v in out.items()}
-
-
-def add_chunk_blend_flag(ap: argparse.ArgumentParser) -> None:
-    """``--eval-chunk-blend`` (family → ``--policy.chunk_blend`` of its evaluations), shared with
-    ``reproduce``."""
-    validated = ",".join(f"{k}={v}" for k, v in VALIDATED_CHUNK_BLEND.items()) or "none"
-    ap.add_argument(
-        "--eval-chunk-blend",
-        type=parse_chunk_blend,
-        default=None,
-        help="lerobot-eval --policy.chunk_blend (actions over which a replan's chunk is cross-faded with the "
-        f"previous plan, 0 = off): one count or family=count pairs (families not given: the validated "
-        f"{validated}, others off); choose it on validation seeds like the noise scale",
-    )
-
-
-def parse_replan_on_drop(text: str) -> dict[str, float]:
-    """``--eval-replan-on-drop``: one force (N) for all families (``4``) or family=N pairs (0: off)."""
-    return parse_noise_scales(text)  # the same form: numbers >= 0, one for all families or family=value pairs
-
-
-def add_replan_on_drop_flag(ap: argparse.ArgumentParser) -> None:
-    """``--eval-replan-on-drop`` (family → ``--policy.replan_on_drop_n``), shared with ``reproduce``."""
-    validated = ",".join(f"{k}={v:g}" for k, v in VALIDATED_REPLAN_ON_DROP.items()) or "none"
-    ap.add_argument(
-        "--eval-replan-on-drop",
-        type=parse_replan_on_drop,
-        default=None,
-        metavar="N",
-        help="lerobot-eval --policy.replan_on_drop_n for the methods that see the wrench (replan at once "
-        "when the measured force falls N newtons below its 1 s peak; 0 = off): one force or family=N pairs "
-        f"(families not given: the validated {validated}, others off); needs a checkpoint trained since the "
-        "ccvla_wrench_events step",
-    )
-
-
-def check_n_action_steps(
-    ap: argparse.ArgumentParser,
-    n_action_steps: dict[str, int],
-    r: Recipe,
-    chunk_blend: dict[str, int] | None = None,
-) -> None:
-    """Refuse (``ap.error``) evaluation ``n_action_steps`` longer than the recipe's chunk, and a chunk blend
-    longer than what the previous chunk still plans (chunk − actions per inference), before anything runs."""
-    too_long = {k: v for k, v in n_action_steps.items() if v > r.chunk_size}
-    if too_long:
-        ap.error(f"--eval-n-action-steps {too_long} exceeds the chunk ({r.chunk_size} actions)")
-    for fam, m in (chunk_blend or {}).items():
-        room = r.chunk_size - n_action_steps.get(fam, r.n_action_steps)
-        if m > room:
-            ap.error(
-                f"--eval-chunk-blend {fam}={m} exceeds chunk - actions per inference = {room}: the previous "
-                "chunk plans no further"
-            )
-
-
-def parse_noise_scales(text: str) -> dict[str, float]:
-    """``--eval-noise-scale``: one number for all families (``0``) or family=scale pairs (``wb=0,pb=1``)."""
-    items = [v.strip() for v in text.split(",") if v.strip()]
-    out: dict[str, float] = {}
-    try:
-        if len(items) == 1 and "=" not in items[0]:
-            out = dict.fromkeys(FAMILIES, float(items[0]))
-        else:
-            for item in items:
-                fam, _, val = item.partition("=")
-                if fam not in FAMILIES:
-                    raise argparse.ArgumentTypeError(
-                        f"{item!r}: unknown family {fam!r}, pick from {', '.join(FAMILIES)}"
-                    )
-                out[fam] = float(val)
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(
-            f"{text!r}: expected a number or family=number pairs ({e})"
-        ) from None
-    bad = {k: v for k, v in out.items() if not v >= 0.0}
-    if bad or not out:
-        raise argparse.ArgumentTypeError(f"{text!r}: scales must be numbers >= 0, got {bad or 'none'}")
-    return out
-
-
-def add_end_on_success_flag(ap: argparse.ArgumentParser) -> None:
-    """``--end-on-success [FAMILIES]`` (-> ``Recipe.end_on_success``), shared with ``reproduce``."""
-    ap.add_argument(
-        "--end-on-success",
-        type=parse_families,
-        nargs="?",
-        const=tuple(FAMILIES),
-        default=VALIDATED_END_ON_SUCCESS,
-        help="these families' demonstrations (comma list; bare flag: all; none: no family) end on the frame "
-        "the task succeeds, where lerobot-eval's env terminates (ccvla-generate-demos --end-on-success); "
-        f"default: {','.join(VALIDATED_END_ON_SUCCESS)}, chosen on validation seeds",
-    )
-
-
-def add_mask_unforeseen_drop_flag(ap: argparse.ArgumentParser) -> None:
-    """``--mask-unforeseen-drop`` (family → ``--policy.mask_unforeseen_drop_n`` of its trainings), shared with
-    ``reproduce``."""
-    validated = ",".join(f"{k}={v:g}" for k, v in VALIDATED_MASK_UNFORESEEN_DROP.items()) or "none"
-    ap.add_argument(
-        "--mask-unforeseen-drop",
-        type=parse_noise_scales,  # the same form: one number >= 0 for all families, or family=value pairs
-        default=None,
-        metavar="N",
-        help="--policy.mask_unforeseen_drop_n of the trainings of the variants that see the wrench: chunk "
-        "targets after a force drop of more than N newtons per frame that the observation does not show yet "
-        f"are masked; one force or family=N pairs, 0 = off (families not given: the validated {validated})",
-    )
-
-
-def parse_experts(text: str) -> dict[str, str]:
-    """``--expert``: comma-separated family=module:Class pairs (``pb=lerobot_ccvla_sim.experts.x:Class``)."""
-    out: dict[str, str] = {}
-    for item in (v.strip() for v in text.split(",") if v.strip()):
-        fam, _, spec = item.partition("=")
-        if fam not in FAMILIES or ":" not in spec:
-            raise argparse.ArgumentTypeError(
-                f"{item!r}: expected family=module:Class with a family from {', '.join(FAMILIES)}"
-            )
-        out[fam] = spec
-    if not out:
-        raise argparse.ArgumentTypeError(f"{text!r}: no family=module:Class pair")
-    return out
-
-
-def parse_families(text: str) -> tuple[str, ...]:
-    """A comma list of family ids (``pb,wb``), ``all`` or ``none``."""
-    if text.strip() == "all":
-        return tuple(FAMILIES)
-    if text.strip() == "none":
-        return ()
-    return tuple(csv_choices(tuple(FAMILIES))(text))
-
-
-def csv_choices(choices: tuple[str, ...] | dict) -> callable:
-    """An argparse type: comma-separated values, each one of ``choices``."""
-
-    def parse(text: str) -> list[str]:
-        vals = [v.strip() for v in text.split(",") if v.strip()]
-        bad = [v for v in vals if v not in choices]
-        if bad or not vals:
-            raise argparse.ArgumentTypeError(f"{bad or text!r}: pick from {', '.join(choices)}")
-        return vals
-
-    return parse
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -31,9 +31,13 @@ from pathlib import Path
 
 from lerobot_ccvla_sim.experiments import report
 from lerobot_ccvla_sim.experiments.force_matters import (
-    FAMILIES,
-    VALIDATED_MASK_UNFORESEEN_DROP,
-    Recipe,
+    demo_step,
+    eval_step,
+    pretrained,
+    schedule_args,
+    train_step,
+)
+from lerobot_ccvla_sim.experiments.force_matters_flags import (
     add_chunk_blend_flag,
     add_end_on_success_flag,
     add_mask_unforeseen_drop_flag,
@@ -41,14 +45,8 @@ from lerobot_ccvla_sim.experiments.force_matters import (
     add_replan_on_drop_flag,
     check_n_action_steps,
     csv_choices,
-    demo_step,
-    eval_step,
     parse_noise_scales,
     parse_smoothing,
-    pretrained,
-    sampling_with_defaults,
-    schedule_args,
-    train_step,
 )
 from lerobot_ccvla_sim.experiments.pipeline import (
     Step,
@@ -58,6 +56,12 @@ from lerobot_ccvla_sim.experiments.pipeline import (
     describe,
     run_steps,
     spent,
+)
+from lerobot_ccvla_sim.experiments.recipe import (
+    FAMILIES,
+    VALIDATED_MASK_UNFORESEEN_DROP,
+    Recipe,
+    sampling_with_defaults,
 )
 
 
