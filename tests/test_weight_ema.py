@@ -49,7 +49,7 @@ def test_ema_math_warm_up_frozen_parameters_and_swap():
             for p in net.parameters():
                 if p.requires_grad:
                     p.add_(torch.randn_like(p))
-        used.append(ema.update(net))
+        used.append(ema.update())
         for n, p in net.named_parameters():
             if n in expected:
                 expected[n] = used[-1] * expected[n] + (1 - used[-1]) * p.detach()
@@ -59,7 +59,7 @@ def test_ema_math_warm_up_frozen_parameters_and_swap():
     for n, avg in ema.shadow.items():
         torch.testing.assert_close(avg, expected[n])
     online = {n: p.detach().clone() for n, p in net.named_parameters()}
-    with ema.averaged(net):
+    with ema.averaged():
         for n, p in net.named_parameters():
             torch.testing.assert_close(p.detach(), expected.get(n, frozen))
     for n, p in net.named_parameters():

@@ -22,7 +22,8 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors import safe_open
+from safetensors.torch import save_file
 from torch import nn
 
 # Written next to model.safetensors when the EMA is on: the online (non-averaged) trainable weights.
@@ -49,48 +50,45 @@ def warmed_decay(decay: float, updates: int) -> float:
 class WeightEMA:
     """Shadow copies of ``module``'s trainable parameters (by name), updated in place without autograd.
 
-    Parameters frozen when the EMA starts (stage II's VLM) are not tracked: they do not change.
+    Bound to the parameters trainable when it is made (stage II's frozen VLM is not tracked: it does not
+    change); one fused ``lerp`` over all of them per update. Unlike ``torch.optim.swa_utils.AveragedModel``
+    it copies only those parameters, not the whole module, and swaps them in for saving.
     """
 
     def __init__(self, module: nn.Module, decay: float, updates: int = 0) -> None:
         check_ema_decay(decay)
         self.decay = float(decay)
         self.updates = int(updates)
-        self.shadow: dict[str, torch.Tensor] = {
-            name: p.detach().clone() for name, p in module.named_parameters() if p.requires_grad
-        }
+        self.params: dict[str, nn.Parameter] = {n: p for n, p in module.named_parameters() if p.requires_grad}
+        self.shadow: dict[str, torch.Tensor] = {n: p.detach().clone() for n, p in self.params.items()}
 
     @torch.no_grad()
-    def update(self, module: nn.Module) -> float:
+    def update(self) -> float:
         """Fold the current weights into the average; returns the decay used."""
         d = warmed_decay(self.decay, self.updates)
-        params = dict(module.named_parameters())
-        for name, avg in self.shadow.items():
-            avg.lerp_(params[name].detach().to(avg.dtype), 1.0 - d)
+        torch._foreach_lerp_(list(self.shadow.values()), [p.detach() for p in self.params.values()], 1.0 - d)
         self.updates += 1
         return d
 
     @torch.no_grad()
-    def _swap(self, module: nn.Module) -> None:
-        params = dict(module.named_parameters())
+    def _swap(self) -> None:
         for name, avg in self.shadow.items():
-            tmp = params[name].detach().clone()
-            params[name].copy_(avg)
+            tmp = self.params[name].detach().clone()
+            self.params[name].copy_(avg)
             avg.copy_(tmp)
 
     @contextmanager
-    def averaged(self, module: nn.Module) -> Iterator[None]:
-        """Within the block ``module`` holds the averaged weights; the online ones come back after it."""
-        self._swap(module)
+    def averaged(self) -> Iterator[None]:
+        """Within the block the module holds the averaged weights; the online ones come back after it."""
+        self._swap()
         try:
             yield
         finally:
-            self._swap(module)
+            self._swap()
 
-    def save_online(self, module: nn.Module, directory: Path) -> Path:
+    def save_online(self, directory: Path) -> Path:
         """Write the online trainable weights and the update count to ``directory/ONLINE_WEIGHTS_FILE``."""
-        params = dict(module.named_parameters())
-        tensors = {name: params[name].detach().cpu().contiguous() for name in self.shadow}
+        tensors = {n: p.detach().cpu().contiguous() for n, p in self.params.items()}
         path = Path(directory) / ONLINE_WEIGHTS_FILE
         save_file(tensors, str(path), metadata={_STEPS_KEY: str(self.updates), "decay": repr(self.decay)})
         return path
@@ -98,11 +96,9 @@ class WeightEMA:
 
 def load_online(path: Path) -> tuple[dict[str, torch.Tensor], int]:
     """Read :data:`ONLINE_WEIGHTS_FILE`: (name → tensor, EMA updates so far)."""
-    from safetensors import safe_open
-
     with safe_open(str(path), framework="pt") as f:
         updates = int((f.metadata() or {}).get(_STEPS_KEY, 0))
-    return load_file(str(path)), updates
+        return {k: f.get_tensor(k) for k in f.keys()}, updates  # noqa: SIM118 - safe_open has no __iter__
 
 
 @torch.no_grad()
@@ -111,20 +107,19 @@ def resume_online(
 ) -> WeightEMA:
     """``module`` holds a checkpoint's averaged weights: make them the shadow and load ``online`` into it.
 
-    Raises ``ValueError`` if ``online`` names a parameter ``module`` lacks or one of another shape (the
-    file belongs to another model).
+    Raises ``ValueError`` if ``online`` is not exactly this model's trainable parameters, by name and shape
+    (the file belongs to another configuration).
     """
-    params = dict(module.named_parameters())
-    bad = [n for n, t in online.items() if n not in params or tuple(params[n].shape) != tuple(t.shape)]
+    ema = WeightEMA(module, decay, updates)  # the shadow = the loaded average
+    bad = sorted(set(online) ^ set(ema.params))
+    bad += [n for n, t in online.items() if n in ema.params and tuple(ema.params[n].shape) != tuple(t.shape)]
     if bad:
         raise ValueError(
             f"{ONLINE_WEIGHTS_FILE} does not match this model ({len(bad)} tensors, e.g. {bad[:3]}): it was "
             "saved by another configuration; delete it to resume from the averaged weights"
         )
-    ema = WeightEMA(module, decay, updates)
-    ema.shadow = {n: params[n].detach().clone() for n in online}
     for name, tensor in online.items():
-        params[name].copy_(tensor.to(device=params[name].device, dtype=params[name].dtype))
+        ema.params[name].copy_(tensor.to(device=ema.params[name].device, dtype=ema.params[name].dtype))
     return ema
 
 
@@ -149,7 +144,7 @@ class WeightEMAPolicyMixin:
             return
         if self._ema is None:
             self._ema = WeightEMA(self, decay)  # type: ignore[arg-type]
-        self._ema.update(self)  # type: ignore[arg-type]
+        self._ema.update()
 
     def stash_online_weights(self, checkpoint_dir: Path) -> None:
         """Remember ``checkpoint_dir``'s online weights, if it has them and this config keeps an EMA."""
@@ -170,8 +165,10 @@ class WeightEMAPolicyMixin:
         self, save_directory: Path, state_dict: dict[str, torch.Tensor] | None = None
     ) -> None:
         if self._ema is None or state_dict is not None:  # a pre-gathered (FSDP) state dict is saved as given
+            if self._ema is not None:
+                logger.warning("ema: a pre-gathered state dict is saved as given, without the average")
             super()._save_pretrained(save_directory, state_dict)  # type: ignore[misc]
             return
-        with self._ema.averaged(self):  # type: ignore[arg-type]
+        with self._ema.averaged():
             super()._save_pretrained(save_directory)  # type: ignore[misc]
-        self._ema.save_online(self, Path(save_directory))  # type: ignore[arg-type]
+        self._ema.save_online(Path(save_directory))
