@@ -429,3 +429,15 @@ def test_force_matters_ema_decay_reaches_every_training_and_is_off_by_default(tm
     assert len(on) == 4 and all("--policy.ema_decay=0.999" in cmd for cmd in on.values())  # matched recipes
     off = train_cmds(force_matters.Recipe())
     assert not any(a.startswith("--policy.ema_decay") for cmd in off.values() for a in cmd)
+
+
+def test_force_matters_height_augment_reaches_every_training_and_is_off_by_default(tmp_path):
+    def train_cmds(r: force_matters.Recipe) -> dict[str, list[str]]:
+        methods = list(force_matters.METHODS)
+        steps = force_matters.build_plan(tmp_path, ["pb"], methods, r, 50, 1000, ["pb_base", "pb_ood"])
+        return {s.name: s.cmd for s in steps if s.name.startswith("train/")}
+
+    on = train_cmds(force_matters.Recipe(height_augment_m=0.07))
+    assert len(on) == 4 and all("--policy.height_augment_m=0.07" in cmd for cmd in on.values())
+    off = train_cmds(force_matters.Recipe())
+    assert not any(a.startswith("--policy.height_augment_m") for cmd in off.values() for a in cmd)

@@ -128,6 +128,7 @@ def ccvla_policy_args(
         *(["--policy.tcp_history=true"] if r.tcp_history and has_history_encoder(variant) else []),
         *(["--policy.relative_position=true"] if r.relative_position else []),
         *([f"--policy.ema_decay={r.ema_decay:g}"] if r.ema_decay is not None else []),
+        *([f"--policy.height_augment_m={r.height_augment_m:g}"] if r.height_augment_m else []),
     ]
 
 
@@ -371,6 +372,14 @@ def main(argv: list[str] | None = None) -> int:
         "openpi's pi0 uses 0.99); default off",
     )
     ap.add_argument(
+        "--height-augment",
+        type=float,
+        default=0.0,
+        metavar="M",
+        help="every training shifts each sample's TCP heights (state and chunk) by one U[-M, M] draw "
+        "(--policy.height_augment_m, metres), so the height must come from the images; default 0 = off",
+    )
+    ap.add_argument(
         "--expert",
         type=parse_experts,
         default={},
@@ -422,6 +431,7 @@ def main(argv: list[str] | None = None) -> int:
         end_on_success=args.end_on_success,
         experts=args.expert,
         ema_decay=args.ema_decay,
+        height_augment_m=args.height_augment,
     )
     work = args.work_dir.resolve()
     noise_scales, smoothing, n_action_steps, chunk_blend, replan_on_drop = sampling_with_defaults(

@@ -97,3 +97,4 @@ class Recipe:
     # family → its scripted operator's expert, "module:Class" (ccvla-generate-demos --expert); others: default
     experts: dict[str, str] = field(default_factory=dict)
     ema_decay: float | None = None  # --policy.ema_decay of every training (None: off)
+    height_augment_m: float = 0.0  # --policy.height_augment_m of every training (m; 0: off)

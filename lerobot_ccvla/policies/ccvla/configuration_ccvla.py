@@ -24,6 +24,7 @@ from lerobot.utils.constants import OBS_STATE
 from lerobot_ccvla import schema
 from lerobot_ccvla.policies.ccvla.chunk_blending import check_chunk_blend
 from lerobot_ccvla.policies.ccvla.chunk_smoothing import check_sampling_flags
+from lerobot_ccvla.policies.ccvla.height_augment import check_height_augment
 from lerobot_ccvla.policies.ccvla.presets import resolve_preset_inputs
 from lerobot_ccvla.policies.ccvla.weight_ema import check_ema_decay
 
@@ -149,6 +150,8 @@ class CCVLAConfig(PI0Config):
     relative_position_scale_m: float = 0.01
     # Training: mask chunk targets after a force drop > this (N/frame) unseen in the observation (0 = off).
     mask_unforeseen_drop_n: float = 0.0
+    # Training: shift each sample's tcp.z (state, TCP history, chunk) by one U[-a, a] draw (m; 0 = off).
+    height_augment_m: float = 0.0
     # Training: an EMA of the trainable weights with this decay, saved as the model (openpi 0.99; None = off).
     ema_decay: float | None = None
 
@@ -272,6 +275,7 @@ class CCVLAConfig(PI0Config):
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name}={value!r} must be a finite force in N, >= 0 (0 = off)")
         check_ema_decay(self.ema_decay)
+        check_height_augment(self.height_augment_m)
         if self.relative_wrench and not (self.state_includes_wrench or self.uses_fvlmoe):
             raise ValueError(
                 f"relative_wrench needs a variant that sees the current wrench; {self.variant!r} does not "

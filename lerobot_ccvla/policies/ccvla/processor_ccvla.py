@@ -57,6 +57,7 @@ from lerobot_ccvla.policies.ccvla.configuration_ccvla import (
     OBS_WRENCH_REFERENCE,
     CCVLAConfig,
 )
+from lerobot_ccvla.policies.ccvla.height_augment import CCVLAHeightAugmentProcessorStep
 from lerobot_ccvla.policies.ccvla.relative_position import CCVLAPositionReferenceProcessorStep
 from lerobot_ccvla.policies.ccvla.wrench_events import (
     force_indices,
@@ -378,6 +379,9 @@ def make_ccvla_pre_post_processors(
             padding="max_length",
         ),
         steps.to_device,
+        CCVLAHeightAugmentProcessorStep(
+            state_names=config.state_feature_names, max_shift_m=config.height_augment_m
+        ),
         CCVLAWrenchEventsProcessorStep(
             state_names=config.state_feature_names,
             history_len=config.history_len,
