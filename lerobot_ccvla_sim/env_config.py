@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -65,6 +66,9 @@ class CCVLASimEnvConfig(EnvConfig):
     tcp_history: bool = False  # add tcp_history.{k}.{x,y,z} (TCP position at each block's end) to the state
     controller_mode: str = "variable"  # VG-ACC mode: variable, fixed_low, fixed_high, position
     ft_noise_std: float = 0.0  # Gaussian F/T sensor noise (N; torques get a tenth, N·m)
+    # VG-ACC breakthrough guard: hold the reference when a pushed contact's |F| falls this much (N) within
+    # 50 ms while moving into it, until the next action (None: off)
+    breakthrough_drop_n: float | None = None
     # Hidden per-episode physics: "none" (today's conditions) or "hidden" (latch depth/force, socket offset,
     # board height/stiffness, hinge friction drawn per episode; invisible at 96²; see the README)
     physics_variation: str = "none"
@@ -89,6 +93,12 @@ class CCVLASimEnvConfig(EnvConfig):
         if self.controller_mode not in CONTROLLER_MODES:
             raise ValueError(
                 f"controller_mode must be one of {CONTROLLER_MODES}, got {self.controller_mode!r}"
+            )
+        if self.breakthrough_drop_n is not None and not (
+            math.isfinite(self.breakthrough_drop_n) and self.breakthrough_drop_n > 0
+        ):
+            raise ValueError(
+                f"breakthrough_drop_n must be a force > 0 N or None, got {self.breakthrough_drop_n!r}"
             )
         self._check_policy_rates()
         n_state = len(schema.state_names(self.history_len, self.tcp_history))
@@ -135,6 +145,7 @@ class CCVLASimEnvConfig(EnvConfig):
             "history_period_s": self.history_period_s,
             "tcp_history": self.tcp_history,
             "controller_mode": self.controller_mode,
+            "breakthrough_drop_n": self.breakthrough_drop_n,
             "ft_noise_std": self.ft_noise_std,
             "physics_variation": self.physics_variation,
             "metrics_path": self.metrics_path,

@@ -78,6 +78,7 @@ import numpy as np
 from lerobot_ccvla.schema import ACTION_DIM
 
 from .admittance import Admittance
+from .breakthrough import BreakthroughDetector
 from .rotations import _unit_quat, _vec, quat_to_action_rotvec
 from .safety import FeedForwardRamp, ProtectiveStop, ReferenceLimiter, SensorGuard, WrenchFilter
 from .stiffness import FixedStiffness, make_stiffness_law
@@ -188,6 +189,14 @@ class VGACC:
         self._drag_rate = min(1.0, cfg.dt * cfg.ft_drag_gain)
         self._approach = cfg.approach_speed
         self._slide = None if cfg.slide_speed is None else (cfg.slide_speed, cfg.slide_accel * cfg.dt)
+        self._bt = (
+            None
+            if cfg.breakthrough_drop_n is None or cfg.mode == "position"
+            else BreakthroughDetector(
+                cfg.dt, cfg.breakthrough_drop_n, cfg.breakthrough_window_s, cfg.breakthrough_min_speed
+            )
+        )
+        self._bt_hold = False
         self._ready = False
 
     # -- lifecycle ------------------------------------------------------------------------------
@@ -219,6 +228,9 @@ class VGACC:
         self._psi = (0.0, 0.0, 0.0)  # tangential drag compensation (N)
         self._ft_dir = (0.0, 0.0, 1.0)
         self._backoff: list | None = None  # [distance backed off, normal, quat] once the stop tripped
+        self._bt_hold = False
+        if self._bt is not None:
+            self._bt.reset()
         self._k = (
             [*self.law.k, *self._krot] if not self._position else [self.config.k_max] * 3 + list(self._krot)
         )
@@ -253,6 +265,7 @@ class VGACC:
         if self._workspace is not None and a.ndim == 2 and a.shape[1] == ACTION_DIM:
             a = self._clamp_to_workspace(a)
         self.traj.set_chunk(a, t_start, dt)
+        self._bt_hold = False  # a breakthrough hold lasts until the planner has seen it
         if self.config.chunk_timeout_s is not None:
             self._deadline = self.traj.end_time + self.config.chunk_timeout_s
         return True
@@ -364,6 +377,11 @@ class VGACC:
             adm._hold(xd, vd, qd, wd)
         elif self._position:
             adm._track(xd, vd, qd, wd)
+        elif self._bt_hold or (self._bt is not None and self._breakthrough_fires(filt)):
+            if not self._bt_hold:
+                self._bt_hold = True
+                fault = self._fault
+            adm._hold(xd, vd, qd, wd)  # until the next chunk (set_chunk), F_d and the integral reset
         else:
             fd = self.ramp.step(s[8:14])
             fn = math.sqrt(fd[0] * fd[0] + fd[1] * fd[1] + fd[2] * fd[2])  # |F_d|, shared below
@@ -395,6 +413,24 @@ class VGACC:
         self._n += 1
         self._last = (s, fd, fi, filt, fault)
         return adm.pos, adm.quat, adm.vel, adm.omega, s[7]
+
+    def _breakthrough_fires(self, filt) -> bool:
+        """Feed the breakthrough detector (:mod:`.breakthrough`); when it fires, report the fault and reset
+        the feed-forward ramp and the force integral (the reference is then held until the next chunk)."""
+        drop = self._bt.update(filt, self.admittance.vel)
+        if drop is None:
+            return False
+        self._fault = (
+            f"breakthrough: the contact force fell {drop:.1f} N within "
+            f"{self.config.breakthrough_window_s:g} s while the reference moved into it; holding the "
+            "reference until the next chunk"
+        )
+        self._count("breakthrough")
+        self.ramp.reset()
+        self._phi = 0.0
+        self._psi = (0.0, 0.0, 0.0)
+        self._bt.reset()
+        return True
 
     def _contact_damping(self, filt, fd) -> None:
         """Per translational axis, estimate the contact stiffness K_e = |ΔF / Δx| over one stiffness update

@@ -85,6 +85,12 @@ class VGACCConfig:
         None  # bound (N) on the admittance's spring force |K(x − x_d)| (pose errors), e.g. 40; None = off
     )
     stop_torque: float | None = None  # optional filtered |τ| limit (N·m)
+    # breakthrough guard: a pushing contact's filtered |F| falling more than this (N) within
+    # breakthrough_window_s while the reference moves into it holds the reference until the next chunk;
+    # None: off
+    breakthrough_drop_n: float | None = None
+    breakthrough_window_s: float = 0.05  # window (s) of the breakthrough guard's force maximum
+    breakthrough_min_speed: float = 0.005  # reference speed (m/s) into the contact above which a drop counts
     stop_backoff_m: float = 0.01  # after a trip, back the reference off along the contact normal by this (m)
     stop_backoff_speed: float = 0.05  # back-off speed (m/s)
     force_tracking: str = "auto"  # integral force tracking along F_d: auto (variable+directional) | on | off
@@ -171,6 +177,11 @@ class VGACCConfig:
             pos("approach_speed")
         if self.spring_force_max is not None:
             pos("spring_force_max")
+        if self.breakthrough_drop_n is not None:
+            pos("breakthrough_drop_n")
+        pos("breakthrough_window_s")
+        v = self.breakthrough_min_speed
+        need(math.isfinite(v) and v >= 0, f"breakthrough_min_speed={v!r} must be >= 0")
         if self.slide_speed is not None:
             pos("slide_speed")
             pos("slide_accel")
