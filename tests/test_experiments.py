@@ -441,3 +441,19 @@ def test_force_matters_height_augment_reaches_every_training_and_is_off_by_defau
     assert len(on) == 4 and all("--policy.height_augment_m=0.07" in cmd for cmd in on.values())
     off = train_cmds(force_matters.Recipe())
     assert not any(a.startswith("--policy.height_augment_m") for cmd in off.values() for a in cmd)
+
+
+def test_force_matters_breakthrough_guard_reaches_every_evaluation_of_its_family_and_names_the_cell(tmp_path):
+    methods = list(force_matters.METHODS)
+    steps = force_matters.build_plan(
+        tmp_path, ["pb", "wb"], methods, force_matters.Recipe(), 50, 1000, ["pb_base", "wb_base"],
+        breakthrough={"pb": 8.0},
+    )  # fmt: skip
+    evals = {s.name: s.cmd for s in steps if s.name.startswith("eval/")}
+    pb = {n: c for n, c in evals.items() if n.endswith("/pb_base")}
+    assert len(pb) == 3 and all("--env.breakthrough_drop_n=8" in c for c in pb.values())  # π0 too
+    assert all("-bt8/" in n for n in pb)
+    assert not any("breakthrough" in a for n, c in evals.items() if n.endswith("/wb_base") for a in c)
+    assert results.base_method("ccvla-noise1-smooth7-drop4-bt8") == "ccvla"
+    assert force_matters.main(["--work-dir", str(tmp_path), "--families", "pb", "--conditions", "pb_base",
+                               "--eval-breakthrough", "pb=8", "--dry-run"]) == 0  # fmt: skip

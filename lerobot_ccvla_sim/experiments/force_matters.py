@@ -192,6 +192,7 @@ def eval_step(
     n_action_steps: int | None = None,
     chunk_blend: int | None = None,
     replan_on_drop: float | None = None,
+    breakthrough: float | None = None,
 ) -> Step:
     """``lerobot-eval`` of one cell. ``noise_scale`` (None: the policy's own, π0's std 1) is passed as
     ``--policy.inference_noise_scale`` and names the cell ``<method>-noise<scale>``, ``smoothing`` (None or 0:
@@ -199,7 +200,8 @@ def eval_step(
     different sampling settings never overwrite each other and appear as separate rows of the table;
     ``n_action_steps`` (None: the checkpoint's) as ``--policy.n_action_steps`` with ``-replan<n>``,
     ``chunk_blend`` (None or 0: off) as ``--policy.chunk_blend`` with ``-blend<m>``, ``replan_on_drop`` (None
-    or 0: off) as ``--policy.replan_on_drop_n`` with ``-drop<N>``.
+    or 0: off) as ``--policy.replan_on_drop_n`` with ``-drop<N>``, ``breakthrough`` (None or 0: off) as
+    VG-ACC's ``--env.breakthrough_drop_n`` with ``-bt<N>``.
 
     ``label`` names the cell instead; ``controller_mode`` is ``--env.controller_mode`` (None: VG-ACC's
     variable mode); ``trace`` also writes the episodes' force profiles (``--env.trace_path``, next to the
@@ -210,6 +212,7 @@ def eval_step(
         label += f"-replan{n_action_steps}" if n_action_steps else ""
         label += f"-blend{chunk_blend}" if chunk_blend else ""
         label += f"-drop{replan_on_drop:g}" if replan_on_drop else ""
+        label += f"-bt{breakthrough:g}" if breakthrough else ""
     out = work / "eval" / label / condition
     noise = [] if noise_scale is None else [f"--policy.inference_noise_scale={noise_scale}"]
     noise += [f"--policy.chunk_smoothing={smoothing}"] if smoothing else []
@@ -219,6 +222,7 @@ def eval_step(
     env = [f"--env.controller_mode={controller_mode}"] if controller_mode else []
     env += [f"--env.trace_path={out / 'trace.jsonl'}"] if trace else []
     env += [f"--env.episode_length={episode_length}"] if episode_length else []
+    env += [f"--env.breakthrough_drop_n={breakthrough:g}"] if breakthrough else []
     return Step(
         name=f"eval/{label}/{condition}",
         cmd=[
@@ -260,6 +264,7 @@ def build_plan(
     n_action_steps: dict[str, int] | None = None,
     chunk_blend: dict[str, int] | None = None,
     replan_on_drop: dict[str, float] | None = None,
+    breakthrough: dict[str, float] | None = None,
 ) -> list[Step]:
     """Every step of the experiment, in the order it runs (each family: demos, trainings, evaluations).
     ``noise_scales``: family id → evaluation start-noise scale (families not in it: the policy's own);
@@ -267,9 +272,10 @@ def build_plan(
     ``n_action_steps``: family id → ``--policy.n_action_steps`` of its evaluations (not in it: the
     recipe's); ``chunk_blend``: family id → ``--policy.chunk_blend`` of its evaluations (not in it: off);
     ``replan_on_drop``: family id → ``--policy.replan_on_drop_n`` of the evaluations of the methods that see
-    the wrench (not π0)."""
+    the wrench (not π0); ``breakthrough``: family id → VG-ACC's ``--env.breakthrough_drop_n`` of its
+    evaluations, every method (the controller's, not the policy's)."""
     noise_scales, smoothing, n_action_steps = noise_scales or {}, smoothing or {}, n_action_steps or {}
-    chunk_blend, replan_on_drop = chunk_blend or {}, replan_on_drop or {}
+    chunk_blend, replan_on_drop, breakthrough = chunk_blend or {}, replan_on_drop or {}, breakthrough or {}
     steps: list[Step] = []
     budget = r.stage1_steps + r.stage2_steps
     for fam_id in families:
@@ -304,6 +310,7 @@ def build_plan(
                             n_action_steps=n_action_steps.get(fam_id),
                             chunk_blend=chunk_blend.get(fam_id) or None,
                             replan_on_drop=(replan_on_drop.get(fam_id) or None) if method != "pi0" else None,
+                            breakthrough=breakthrough.get(fam_id) or None,
                         )
                     )
     return steps
@@ -408,6 +415,15 @@ def main(argv: list[str] | None = None) -> int:
     add_n_action_steps_flag(ap)
     add_chunk_blend_flag(ap)
     add_replan_on_drop_flag(ap)
+    ap.add_argument(
+        "--eval-breakthrough",
+        type=parse_replan_on_drop,
+        default=None,
+        metavar="N",
+        help="lerobot-eval --env.breakthrough_drop_n for every method: VG-ACC holds its reference when a "
+        "pushed contact's force falls N newtons within 50 ms while moving into it (0 = off): one force or "
+        "family=N pairs; default off",
+    )
     ap.add_argument("--dry-run", action="store_true", help="print the plan and exit")
     ap.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     args = ap.parse_args(argv)
@@ -441,7 +457,7 @@ def main(argv: list[str] | None = None) -> int:
     check_n_action_steps(ap, n_action_steps, recipe, chunk_blend)
     steps = build_plan(
         work, args.families, args.methods, recipe, args.episodes, args.seed, args.conditions, noise_scales,
-        smoothing, n_action_steps, chunk_blend, replan_on_drop,
+        smoothing, n_action_steps, chunk_blend, replan_on_drop, args.eval_breakthrough,
     )  # fmt: skip
     if args.dry_run:
         print(describe(steps))
