@@ -69,9 +69,6 @@ class CCVLASimEnvConfig(EnvConfig):
     # VG-ACC breakthrough guard: hold the reference when a pushed contact's |F| falls this much (N) within
     # 50 ms while moving into it, until the next action (None: off)
     breakthrough_drop_n: float | None = None
-    # VG-ACC contact speed cap: without a force demand the reference moves into a felt contact at most this
-    # fast (m/s; None: off)
-    contact_speed: float | None = None
     # Hidden per-episode physics: "none" (today's conditions) or "hidden" (latch depth/force, socket offset,
     # board height/stiffness, hinge friction drawn per episode; invisible at 96²; see the README)
     physics_variation: str = "none"
@@ -103,10 +100,6 @@ class CCVLASimEnvConfig(EnvConfig):
             raise ValueError(
                 f"breakthrough_drop_n must be a force > 0 N or None, got {self.breakthrough_drop_n!r}"
             )
-        if self.contact_speed is not None and not (
-            math.isfinite(self.contact_speed) and self.contact_speed > 0
-        ):
-            raise ValueError(f"contact_speed must be a speed > 0 m/s or None, got {self.contact_speed!r}")
         self._check_policy_rates()
         n_state = len(schema.state_names(self.history_len, self.tcp_history))
         img = (self.image_size, self.image_size, 3)
@@ -153,7 +146,6 @@ class CCVLASimEnvConfig(EnvConfig):
             "tcp_history": self.tcp_history,
             "controller_mode": self.controller_mode,
             "breakthrough_drop_n": self.breakthrough_drop_n,
-            "contact_speed": self.contact_speed,
             "ft_noise_std": self.ft_noise_std,
             "physics_variation": self.physics_variation,
             "metrics_path": self.metrics_path,

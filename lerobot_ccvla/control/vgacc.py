@@ -188,7 +188,6 @@ class VGACC:
         self._ft_leak = math.exp(-cfg.dt / cfg.ft_leak_s)
         self._drag_rate = min(1.0, cfg.dt * cfg.ft_drag_gain)
         self._approach = cfg.approach_speed
-        self._contact_speed = cfg.contact_speed
         self._slide = None if cfg.slide_speed is None else (cfg.slide_speed, cfg.slide_accel * cfg.dt)
         self._bt = (
             None
@@ -386,15 +385,8 @@ class VGACC:
         else:
             fd = self.ramp.step(s[8:14])
             fn = math.sqrt(fd[0] * fd[0] + fd[1] * fd[1] + fd[2] * fd[2])  # |F_d|, shared below
-            if fn >= self.config.f_demand_on:
-                if self._approach is not None or self._slide is not None:
-                    self._contact_guards(fd, fn, filt, lim)
-            elif self._contact_speed is not None:
-                fm = math.sqrt(filt[0] * filt[0] + filt[1] * filt[1] + filt[2] * filt[2])
-                if (
-                    fm > self.config.ft_contact_force
-                ):  # an unplanned (or unforced) contact: move into it slowly
-                    lim.cap = (-filt[0] / fm, -filt[1] / fm, -filt[2] / fm, self._contact_speed)
+            if fn >= self.config.f_demand_on and (self._approach is not None or self._slide is not None):
+                self._contact_guards(fd, fn, filt, lim)
             if self._n % self._every == 0:
                 kt = self.law.update((filt[0] - fd[0], filt[1] - fd[1], filt[2] - fd[2]), (s[8], s[9], s[10]))
                 self._k = (kt[0], kt[1], kt[2], *self._krot)

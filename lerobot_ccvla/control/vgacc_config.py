@@ -91,10 +91,6 @@ class VGACCConfig:
     breakthrough_drop_n: float | None = None
     breakthrough_window_s: float = 0.05  # window (s) of the breakthrough guard's force maximum
     breakthrough_min_speed: float = 0.005  # reference speed (m/s) into the contact above which a drop counts
-    # contact speed cap: without a force demand, while a contact is felt (|F| > contact_speed_force), the
-    # reference moves into it (against the felt force) at most this fast (m/s); None = off
-    contact_speed: float | None = None
-    contact_speed_force: float = 3.0  # |F| (N, filtered) above which the contact speed cap counts a contact
     stop_backoff_m: float = 0.01  # after a trip, back the reference off along the contact normal by this (m)
     stop_backoff_speed: float = 0.05  # back-off speed (m/s)
     force_tracking: str = "auto"  # integral force tracking along F_d: auto (variable+directional) | on | off
@@ -183,9 +179,6 @@ class VGACCConfig:
             pos("spring_force_max")
         if self.breakthrough_drop_n is not None:
             pos("breakthrough_drop_n")
-        if self.contact_speed is not None:
-            pos("contact_speed")
-        pos("contact_speed_force")
         pos("breakthrough_window_s")
         v = self.breakthrough_min_speed
         need(math.isfinite(v) and v >= 0, f"breakthrough_min_speed={v!r} must be >= 0")
