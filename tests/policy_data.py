@@ -255,3 +255,17 @@ def train_checkpoint(out: Path, *, steps: int = 3, chunk: int = 8, n_action_step
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, (proc.stdout + proc.stderr)[-4000:]
     return out / "train" / "checkpoints" / "last" / "pretrained_model"
+
+
+def fit_on_batch(policy: Any, pre: Any, d: dict, n: int, steps: int, lr: float = 3e-3) -> None:
+    """Train ``policy`` for ``steps`` Adam steps on the first ``n`` samples of :func:`history_task`-like
+    arrays ``d``, each through the pre-processor ``pre`` (training steps see the action chunk), seeded per
+    step; leaves the policy in eval mode."""
+    opt = torch.optim.Adam(policy.get_optim_params(), lr=lr)
+    for i in range(steps):
+        torch.manual_seed(i)
+        loss, _ = policy.forward(pre(raw_batch(d, range(n))))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    policy.eval()

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 from lerobot.processor import TransitionKey
-from policy_data import history_task, raw_batch, stats_from_arrays, tiny_policy
+from policy_data import fit_on_batch, history_task, raw_batch, stats_from_arrays, tiny_policy
 
 from lerobot_ccvla import schema
 from lerobot_ccvla.policies.ccvla.configuration_ccvla import CCVLAConfig
@@ -99,14 +99,7 @@ def test_a_policy_trained_with_the_shift_follows_its_own_height_where_none_was_d
     errors = {}
     for shift in (0.07, 0.0):
         policy, pre, post = tiny_policy(H, chunk=T, stats=stats, variant="pi0", height_augment_m=shift)
-        opt = torch.optim.Adam(policy.get_optim_params(), lr=3e-3)
-        for i in range(60):
-            torch.manual_seed(i)
-            loss, _ = policy.forward(pre(raw_batch(d, range(64))))
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-        policy.eval()
+        fit_on_batch(policy, pre, d, n=64, steps=60)
         raw = raw_batch(probe, range(8))
         batch = pre({k: v for k, v in raw.items() if k not in (schema.ACTION_KEY, "action_is_pad")})
         noise = torch.zeros(8, T, policy.config.max_action_dim)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from policy_data import history_task, raw_batch, stats_from_arrays, tiny_policy
+from policy_data import fit_on_batch, history_task, raw_batch, stats_from_arrays, tiny_policy
 
 from lerobot_ccvla import schema
 from lerobot_ccvla.policies.ccvla.configuration_ccvla import CCVLAConfig
@@ -98,14 +98,7 @@ def test_policy_trains_on_relative_positions_and_queues_absolute_ones():
     errors = {}
     for relative in (True, False):
         policy, pre, post = tiny_policy(H, chunk=T, stats=stats, variant="pi0", relative_position=relative)
-        opt = torch.optim.Adam(policy.get_optim_params(), lr=3e-3)
-        for i in range(40):
-            torch.manual_seed(i)
-            loss, _ = policy.forward(pre(raw_batch(d, range(32))))
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-        policy.eval()
+        fit_on_batch(policy, pre, d, n=32, steps=40)
         batch = pre(raw_batch(d, range(8)))
         if relative:
             assert OBS_POSITION_REFERENCE in batch
