@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -12,7 +11,7 @@ from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
 from lerobot_ccvla import schema
-from lerobot_ccvla.control.vgacc import CONTROLLER_MODES
+from lerobot_ccvla.control.vgacc import CONTROLLER_MODES, VGACCConfig
 
 GYM_NAMESPACE = "lerobot_ccvla_sim"
 
@@ -94,12 +93,7 @@ class CCVLASimEnvConfig(EnvConfig):
             raise ValueError(
                 f"controller_mode must be one of {CONTROLLER_MODES}, got {self.controller_mode!r}"
             )
-        if self.breakthrough_drop_n is not None and not (
-            math.isfinite(self.breakthrough_drop_n) and self.breakthrough_drop_n > 0
-        ):
-            raise ValueError(
-                f"breakthrough_drop_n must be a force > 0 N or None, got {self.breakthrough_drop_n!r}"
-            )
+        VGACCConfig(breakthrough_drop_n=self.breakthrough_drop_n)  # a bad guard force is refused here, named
         self._check_policy_rates()
         n_state = len(schema.state_names(self.history_len, self.tcp_history))
         img = (self.image_size, self.image_size, 3)

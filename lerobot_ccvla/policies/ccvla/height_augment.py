@@ -70,14 +70,14 @@ class CCVLAHeightAugmentProcessorStep(ProcessorStep):
 
     def __post_init__(self) -> None:
         check_height_augment(self.max_shift_m)
-        self._idx: list[int] | None = None
+        self._idx: torch.Tensor | None = None
         if self.max_shift_m > 0:
             if not self.state_names:
                 raise ValueError(
                     "ccvla_height_augment: height_augment_m needs the dataset's observation.state names "
                     "(train from a LeRobotDataset whose state has names, e.g. one of ccvla-generate-demos)"
                 )
-            self._idx = height_indices(self.state_names)
+            self._idx = torch.as_tensor(height_indices(self.state_names))
 
     def __call__(self, transition: Any) -> Any:
         action = transition.get(TransitionKey.ACTION)
@@ -94,8 +94,7 @@ class CCVLAHeightAugmentProcessorStep(ProcessorStep):
             )
         shift = (torch.rand(state.shape[0], device=state.device) * 2.0 - 1.0) * self.max_shift_m
         state = state.clone()
-        idx = torch.as_tensor(self._idx, device=state.device)
-        state[:, idx] += shift.to(state.dtype)[:, None]
+        state[:, self._idx.to(state.device)] += shift.to(state.dtype)[:, None]
         action = action.clone()
         action[:, :, ACTION_Z] += shift.to(action.device, action.dtype)[:, None]
         out = dict(transition)
