@@ -443,6 +443,21 @@ def test_force_matters_height_augment_reaches_every_training_and_is_off_by_defau
     assert not any(a.startswith("--policy.height_augment_m") for cmd in off.values() for a in cmd)
 
 
+def test_force_matters_force_scale_augment_reaches_the_wrench_seeing_trainings_of_its_family_only(tmp_path):
+    def train_cmds(r: force_matters.Recipe, fams: list[str]) -> dict[str, list[str]]:
+        methods = list(force_matters.METHODS)
+        steps = force_matters.build_plan(tmp_path, fams, methods, r, 50, 1000, None)
+        return {s.name: s.cmd for s in steps if s.name.startswith("train/")}
+
+    on = train_cmds(force_matters.Recipe(force_scale_augment={"pb": 0.3}), ["pb", "wb"])
+    flagged = {n for n, cmd in on.items() if "--policy.force_scale_augment=0.3" in cmd}
+    pb = {n for n in on if n.startswith("train/pb/")}
+    assert flagged == pb - {"train/pb/pi0"} and len(flagged) == 3, flagged  # π0 does not see the wrench
+    assert not any(n.startswith("train/wb/") for n in flagged)  # another family: off
+    off = train_cmds(force_matters.Recipe(), ["pb"])
+    assert not any(a.startswith("--policy.force_scale_augment") for cmd in off.values() for a in cmd)
+
+
 def test_force_matters_breakthrough_guard_reaches_every_evaluation_of_its_family_and_names_the_cell(tmp_path):
     methods = list(force_matters.METHODS)
     steps = force_matters.build_plan(

@@ -115,6 +115,7 @@ def ccvla_policy_args(
 ) -> list[str]:
     """``--policy.*`` flags of a ``ccvla``-type training (any variant) of family ``fam_id``, recipe ``r``."""
     mask = r.mask_unforeseen_drop.get(fam_id, 0.0) if fam_id is not None else 0.0
+    fscale = r.force_scale_augment.get(fam_id, 0.0) if fam_id is not None else 0.0
     return [
         "--policy.type=ccvla",
         f"--policy.variant={variant}",
@@ -129,6 +130,7 @@ def ccvla_policy_args(
         *(["--policy.relative_position=true"] if r.relative_position else []),
         *([f"--policy.ema_decay={r.ema_decay:g}"] if r.ema_decay is not None else []),
         *([f"--policy.height_augment_m={r.height_augment_m:g}"] if r.height_augment_m else []),
+        *([f"--policy.force_scale_augment={fscale:g}"] if fscale and variant != "pi0" else []),
     ]
 
 
@@ -387,6 +389,15 @@ def main(argv: list[str] | None = None) -> int:
         "(--policy.height_augment_m, metres), so the height must come from the images; default 0 = off",
     )
     ap.add_argument(
+        "--force-scale-augment",
+        type=parse_noise_scales,  # one number >= 0 for every family, or family=value pairs
+        default={},
+        metavar="A",
+        help="the trainings of the variants that see the wrench scale each sample's wrenches (state, "
+        "history, chunk targets) by one U[1-A, 1+A] draw (--policy.force_scale_augment), so the force level "
+        "is no cue of the release; one spread or family=A pairs; default off",
+    )
+    ap.add_argument(
         "--expert",
         type=parse_experts,
         default={},
@@ -448,6 +459,7 @@ def main(argv: list[str] | None = None) -> int:
         experts=args.expert,
         ema_decay=args.ema_decay,
         height_augment_m=args.height_augment,
+        force_scale_augment={k: v for k, v in args.force_scale_augment.items() if v},
     )
     work = args.work_dir.resolve()
     noise_scales, smoothing, n_action_steps, chunk_blend, replan_on_drop = sampling_with_defaults(

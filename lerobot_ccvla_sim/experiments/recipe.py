@@ -98,3 +98,5 @@ class Recipe:
     experts: dict[str, str] = field(default_factory=dict)
     ema_decay: float | None = None  # --policy.ema_decay of every training (None: off)
     height_augment_m: float = 0.0  # --policy.height_augment_m of every training (m; 0: off)
+    # family → --policy.force_scale_augment of its wrench-seeing variants' trainings (not in it: off)
+    force_scale_augment: dict[str, float] = field(default_factory=dict)

@@ -24,6 +24,7 @@ from lerobot.utils.constants import OBS_STATE
 from lerobot_ccvla import schema
 from lerobot_ccvla.policies.ccvla.chunk_blending import check_chunk_blend
 from lerobot_ccvla.policies.ccvla.chunk_smoothing import check_sampling_flags
+from lerobot_ccvla.policies.ccvla.force_scale_augment import check_force_scale_augment
 from lerobot_ccvla.policies.ccvla.height_augment import check_height_augment
 from lerobot_ccvla.policies.ccvla.presets import resolve_preset_inputs
 from lerobot_ccvla.policies.ccvla.weight_ema import check_ema_decay
@@ -152,6 +153,8 @@ class CCVLAConfig(PI0Config):
     mask_unforeseen_drop_n: float = 0.0
     # Training: shift each sample's tcp.z (state, TCP history, chunk) by one U[-a, a] draw (m; 0 = off).
     height_augment_m: float = 0.0
+    # Training: scale each sample's wrenches (state, history, chunk) by one U[1-a, 1+a] draw (0 = off).
+    force_scale_augment: float = 0.0
     # Training: an EMA of the trainable weights with this decay, saved as the model (openpi 0.99; None = off).
     ema_decay: float | None = None
 
@@ -276,6 +279,12 @@ class CCVLAConfig(PI0Config):
                 raise ValueError(f"{name}={value!r} must be a finite force in N, >= 0 (0 = off)")
         check_ema_decay(self.ema_decay)
         check_height_augment(self.height_augment_m)
+        check_force_scale_augment(self.force_scale_augment)
+        if self.force_scale_augment and not (self.state_includes_wrench or self.uses_fvlmoe):
+            raise ValueError(
+                f"force_scale_augment={self.force_scale_augment:g} needs a variant that sees the wrench; "
+                f"{self.variant!r} does not (scaling only its wrench targets would be label noise)"
+            )
         if self.relative_wrench and not (self.state_includes_wrench or self.uses_fvlmoe):
             raise ValueError(
                 f"relative_wrench needs a variant that sees the current wrench; {self.variant!r} does not "

@@ -57,6 +57,7 @@ from lerobot_ccvla.policies.ccvla.configuration_ccvla import (
     OBS_WRENCH_REFERENCE,
     CCVLAConfig,
 )
+from lerobot_ccvla.policies.ccvla.force_scale_augment import CCVLAForceScaleAugmentProcessorStep
 from lerobot_ccvla.policies.ccvla.height_augment import CCVLAHeightAugmentProcessorStep
 from lerobot_ccvla.policies.ccvla.relative_position import CCVLAPositionReferenceProcessorStep
 from lerobot_ccvla.policies.ccvla.wrench_events import (
@@ -381,6 +382,9 @@ def make_ccvla_pre_post_processors(
         steps.to_device,
         CCVLAHeightAugmentProcessorStep(
             state_names=config.state_feature_names, max_shift_m=config.height_augment_m
+        ),
+        CCVLAForceScaleAugmentProcessorStep(
+            state_names=config.state_feature_names, max_rel=config.force_scale_augment
         ),
         CCVLAWrenchEventsProcessorStep(
             state_names=config.state_feature_names,
