@@ -151,7 +151,7 @@ class PushButtonExpert(Expert):
             self._hover[:2] = pos[:2]  # on / above the cap: carry on from here, not from a fresh aim point
         if fz >= TAKEOVER_CONTACT_N:  # loaded on the cap: keep pressing from the present force
             f0 = min(max(fz, F_SEAT), self._force)
-            self.phase, self._t_phase = "press", T_SEAT + (f0 - F_SEAT) / self._rate
+            self.phase, self._t_phase = "press", self._press_time_at(f0)
             self._fd_prev = f0
             return "press"
         if below_hover:  # above the cap, no higher than a hover point: straight down from here
@@ -241,11 +241,10 @@ class PushButtonExpert(Expert):
         pos = self._hover.copy()
         if t <= T_SEAT:  # seat: touch the cap and load it lightly while the demanded axis softens
             pos[2] = self._z_pre + _minjerk(t / 0.3) * (self._z_touch - 0.001 - self._z_pre)
-            fz = F_SEAT * min(1.0, t / 0.4)
-        else:  # push: slow operator-like ramp toward F_press, target below the latch depth
+        else:  # push: target below the latch depth
             tp = t - T_SEAT
             pos[2] = self._z_touch - 0.001 + _minjerk(tp / 0.5) * (self._z_press - self._z_touch + 0.001)
-            fz = min(self._force, F_SEAT + self._rate * tp)
+        fz = self._press_force_at(t)
         if fz >= ARM_FORCE and not self._armed:
             self._armed = True
         self.press_log.append(
@@ -259,6 +258,18 @@ class PushButtonExpert(Expert):
         )
         self._fd_prev = fz
         return self._action(pos, self._quat, fz)
+
+    def _press_force_at(self, t: float) -> float:
+        """Commanded fz (N) ``t`` s into the press: the seat's ``F_SEAT`` within 0.4 s, then after ``T_SEAT``
+        the slow operator-like ramp toward the ceiling."""
+        if t <= T_SEAT:
+            return F_SEAT * min(1.0, t / 0.4)
+        return min(self._force, F_SEAT + self._rate * (t - T_SEAT))
+
+    def _press_time_at(self, f0: float) -> float:
+        """The press time (s) at which :meth:`_press_force_at` reaches ``f0`` ≥ ``F_SEAT`` (a takeover on a
+        loaded cap resumes the ramp there)."""
+        return T_SEAT + (f0 - F_SEAT) / self._rate
 
     def _release(self, session: SimSession) -> np.ndarray:
         self._next_phase("release")
@@ -289,3 +300,27 @@ class FirmPushButtonExpert(PushButtonExpert):
 
     def __init__(self, noise: bool = True) -> None:
         super().__init__(noise=noise, press_force=FIRM_PRESS_FORCE, press_rate=FIRM_PRESS_RATE)
+
+
+class RampPushButtonExpert(PushButtonExpert):
+    """One continuous force ramp from the touch: the commanded fz rises at the operator's push rate (6–10 N/s)
+    from 0 at the start of the seat to the ceiling, instead of a step to ``F_SEAT`` (12 N within 0.4 s), a
+    plateau until ``T_SEAT`` and then the ramp. Poses, click tests, release, withdraw and scenes are the
+    default operator's (every random draw is the same).
+
+    Why (stop 33, a trained CC-VLA's own training frames, deterministic chunks): at the frame before the
+    touch the demonstrated next five ``wrench.fz`` labels average 10.4 N and the policy predicts 1.1 N; at the
+    touch (1.6 N measured) 10.4 against 3.8 N. The seat's step is an event whose timing a chunk cannot place,
+    so the policy averages it away, lands pose-driven with no force demand on a stiff axis, and the impact's
+    rise and fall read like a click (probe traces: the tool lifts 1–2 cm and comes down again). During the
+    push, where the label is the measured force plus < 1 N per frame, the same policy is within 4 N. With
+    this operator every press frame is of that kind, from the touch on.
+    Select it with ``--teleop.expert=lerobot_ccvla_sim.experts.push_button:RampPushButtonExpert``
+    (lerobot-record) or ``ccvla-generate-demos --expert`` (the same string).
+    """
+
+    def _press_force_at(self, t: float) -> float:
+        return min(self._force, self._rate * t)
+
+    def _press_time_at(self, f0: float) -> float:
+        return f0 / self._rate
