@@ -249,3 +249,30 @@ def test_firm_press_ramps_6n_per_step_to_40n_and_still_clicks_on_the_measured_fo
         s.close()
     with pytest.raises(ValueError, match="press_rate must be > 0"):
         PushButtonExpert(press_rate=0.0)
+
+
+def test_ramp_press_rises_from_the_touch_without_the_seat_step_and_still_clicks():
+    from lerobot_ccvla_sim.experts.push_button import F_SEAT, RampPushButtonExpert
+
+    s = SimSession(PushButtonTask("base", physics_variation="hidden"), SessionConfig(render=False))
+    try:
+        for seed in (3, 4):
+            step_op, ramp = PushButtonExpert(), RampPushButtonExpert()
+            run_episode(s, step_op, np.random.default_rng(seed))
+            m = run_episode(s, ramp, np.random.default_rng(seed))
+            np.testing.assert_array_equal(ramp._hover, step_op._hover)  # the same operator draws
+            assert ramp._rate == step_op._rate and ramp._dwell == step_op._dwell
+            assert m["success"] == 1.0 and m["protective_stop"] == 0.0, m
+            assert ramp.click_kind in ("drop", "bottom")
+            rate_step = ramp._rate / s.config.fps
+            cmd = np.array([row[4] for row in ramp.press_log])
+            np.testing.assert_allclose(np.diff(cmd), rate_step, atol=1e-9)  # one ramp, from the first step
+            assert cmd[0] == pytest.approx(rate_step)
+            step_cmd = np.array([row[4] for row in step_op.press_log])
+            assert step_cmd[:4].max() >= F_SEAT - 1e-9 > cmd[:4].max()  # the default seats at 12 N at once
+            # the measured force follows: no frame of the ramp press jumps by more than a few newtons
+            measured = np.array([row[2] for row in ramp.press_log])
+            step_measured = np.array([row[2] for row in step_op.press_log])
+            assert np.diff(measured[: len(measured) // 2]).max() < 0.5 * np.diff(step_measured[:6]).max()
+    finally:
+        s.close()

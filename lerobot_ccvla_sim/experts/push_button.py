@@ -81,6 +81,8 @@ class PushButtonExpert(Expert):
     """Operator-like e-stop press; see the module docstring. ``noise=False`` gives the nominal operator."""
 
     takes_over = True  # reset() continues from any state of the arm and the button (see the module docstring)
+    seat_below = 0.001  # m, the seat's pose target below the touch height
+    seat_time = 0.3  # s, the seat's min-jerk move from 2 mm above the touch to that target
 
     def __init__(
         self, noise: bool = True, press_force: float | None = None, press_rate: float | None = None
@@ -239,11 +241,12 @@ class PushButtonExpert(Expert):
             self.timed_out = True
             return self._release(session)
         pos = self._hover.copy()
+        z_seat = self._z_touch - self.seat_below
         if t <= T_SEAT:  # seat: touch the cap and load it lightly while the demanded axis softens
-            pos[2] = self._z_pre + _minjerk(t / 0.3) * (self._z_touch - 0.001 - self._z_pre)
+            pos[2] = self._z_pre + _minjerk(t / self.seat_time) * (z_seat - self._z_pre)
         else:  # push: target below the latch depth
             tp = t - T_SEAT
-            pos[2] = self._z_touch - 0.001 + _minjerk(tp / 0.5) * (self._z_press - self._z_touch + 0.001)
+            pos[2] = z_seat + _minjerk(tp / 0.5) * (self._z_press - z_seat)
         fz = self._press_force_at(t)
         if fz >= ARM_FORCE and not self._armed:
             self._armed = True
@@ -318,6 +321,9 @@ class RampPushButtonExpert(PushButtonExpert):
     Select it with ``--teleop.expert=lerobot_ccvla_sim.experts.push_button:RampPushButtonExpert``
     (lerobot-record) or ``ccvla-generate-demos --expert`` (the same string).
     """
+
+    seat_below = 0.0  # the seat ends at the touch height: the force, not the pose, loads the cap
+    seat_time = 0.5
 
     def _press_force_at(self, t: float) -> float:
         return min(self._force, self._rate * t)
