@@ -100,7 +100,9 @@ class EpisodeRecorder:
         channel = channel or f"ccvla_generate_demos_{os.getpid()}_{id(self)}"
         self.robot = CCVLAUR5eSim(robot_config(cfg, channel))
         self.teleop = CCVLASharedTeleop(
-            CCVLASharedTeleopConfig(backend="scripted", channel=channel, expert=cfg.expert)
+            CCVLASharedTeleopConfig(
+                backend="scripted", channel=channel, expert=cfg.expert, wrench_label=cfg.wrench_label
+            )
         )
         self.features = dataset_features(self.robot, use_videos=cfg.video)
         self.task = task_description(cfg.task)

@@ -150,6 +150,9 @@ class GenerateConfig:
     # the scripted operator's expert, "module:Class" (--expert; lerobot-record's --teleop.expert); None: the
     # task family's default
     expert: str | None = None
+    # the recorded wrench label (--wrench-label; lerobot-record's --teleop.wrench_label): "measured" (the
+    # paper's contact wrench) or "commanded" (the scripted operator's demanded F_d)
+    wrench_label: str = "measured"
 
 
 @dataclass
@@ -238,6 +241,10 @@ def validate(cfg: GenerateConfig) -> GenerateConfig:
         reason = check_expert(cfg.expert)
         if reason:
             bad.append(reason)
+    from lerobot_ccvla_sim.teleop import WRENCH_LABELS
+
+    if cfg.wrench_label not in WRENCH_LABELS:
+        bad.append(f"--wrench-label {cfg.wrench_label!r} not in {WRENCH_LABELS}")
     if cfg.resume and cfg.overwrite:
         bad.append("--resume and --overwrite exclude each other: append to the dataset or replace it")
     if not cfg.repo_id or cfg.repo_id.split("/")[-1].startswith("eval_"):
@@ -349,6 +356,8 @@ def _existing_dataset(cfg: GenerateConfig, features: dict[str, dict]) -> tuple[i
             problems.append(
                 f"expert {was or 'the default'} (" + (f"pass --expert {was})" if was else "drop --expert)")
             )
+        if info.get("wrench_label", "measured") != cfg.wrench_label:
+            problems.append(f"wrench label {info.get('wrench_label', 'measured')!r} (pass --wrench-label)")
         previous = list(info.get("episodes", []))
     else:
         logger.warning(
@@ -550,6 +559,7 @@ def generate(cfg: GenerateConfig) -> GenerationReport:
             "extra": cfg.extra,
             "takeover": None if cfg.takeover is None else asdict(cfg.takeover),
             "expert": cfg.expert,
+            "wrench_label": cfg.wrench_label,
             "episodes": previous + [asdict(r) for r in results],
         }
         (merged / GENERATION_FILE).write_text(json.dumps(summary, indent=1))

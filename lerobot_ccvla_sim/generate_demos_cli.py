@@ -100,6 +100,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="the scripted operator's expert (lerobot-record's --teleop.expert), e.g. "
         "lerobot_ccvla_sim.experts.push_button:FirmPushButtonExpert; default: the task family's",
     )
+    ap.add_argument(
+        "--wrench-label",
+        choices=("measured", "commanded"),
+        default="measured",
+        help="the recorded wrench label (lerobot-record's --teleop.wrench_label): measured, the contact "
+        "wrench after each tick (the paper's), or commanded, the scripted operator's demanded F_d",
+    )
     ap.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     tk = ap.add_argument_group(
         "takeover recording (HG-DAgger-style)",
@@ -168,6 +175,7 @@ def main(argv: list[str] | None = None) -> int:
         extra=extra,
         takeover=takeover,
         expert=args.expert,
+        wrench_label=args.wrench_label,
     )
 
     def _terminate(signum: int, frame: Any) -> None:

@@ -68,6 +68,9 @@ from lerobot_ccvla_sim.teleop_backends import BACKENDS, InputBackend, ScriptedBa
 logger = logging.getLogger(__name__)
 
 
+WRENCH_LABELS = ("measured", "commanded")  # --teleop.wrench_label choices
+
+
 @TeleoperatorConfig.register_subclass("ccvla_shared_teleop")
 @dataclass
 class CCVLASharedTeleopConfig(TeleoperatorConfig):
@@ -87,6 +90,9 @@ class CCVLASharedTeleopConfig(TeleoperatorConfig):
     gamepad_index: int = 0  # gamepad backend: pygame joystick index
     deadzone: float = 0.1  # gamepad / 3D mouse dead zone (fraction of full deflection)
     channel: str = "default"  # in-process channel name; must equal --robot.channel
+    # recorded wrench label: measured (the contact wrench after the tick, the paper's) or commanded (the
+    # operator's demand: a scripted expert's F_d, a device's virtual-spring push K_adm (x - x_h))
+    wrench_label: str = "measured"
 
     def __post_init__(self) -> None:
         bad = []
@@ -108,6 +114,8 @@ class CCVLASharedTeleopConfig(TeleoperatorConfig):
             bad.append(f"operator_lead={self.operator_lead!r} must be in [0, 3] (0 = off)")
         if self.wrench_lpf_hz is not None and not self.wrench_lpf_hz > 0:
             bad.append(f"wrench_lpf_hz={self.wrench_lpf_hz!r} must be > 0 or None")
+        if self.wrench_label not in WRENCH_LABELS:
+            bad.append(f"wrench_label={self.wrench_label!r} not in {WRENCH_LABELS}")
         if not 0 <= self.deadzone < 1:
             bad.append(f"deadzone={self.deadzone!r} must be in [0, 1)")
         if bad:
@@ -228,7 +236,8 @@ class CCVLASharedTeleop(Teleoperator):
 
     def get_action(self) -> dict[str, float]:
         """Read the operator, execute the tick through the compensated admittance, return the paper's label
-        (actual TCP pose, gripper, measured contact wrench) keyed by ``schema.ACTION_NAMES``."""
+        (actual TCP pose, gripper, measured contact wrench; with ``wrench_label="commanded"`` the operator's
+        demanded wrench instead) keyed by ``schema.ACTION_NAMES``."""
         if not self._connected:
             raise RuntimeError(f"{self} is not connected")
         robot = self._robot()
@@ -238,7 +247,10 @@ class CCVLASharedTeleop(Teleoperator):
             self._serial = None  # the next episode restarts the operator at the fresh start pose
             pos, quat = s.sim.tcp_pose()
             self.operator.reset(pos, quat)
-            return robot.execute_shared(pos, quat, self.gripper, self._ctrl_cfg)
+            label = robot.execute_shared(pos, quat, self.gripper, self._ctrl_cfg)
+            if self.config.wrench_label == "commanded":  # holding between episodes: no demand
+                label.update(dict.fromkeys(schema.WRENCH_NAMES, 0.0))
+            return label
         if robot.episode_serial != self._serial:
             self._begin_episode(robot)
         cmd = self.backend.read(s)
@@ -254,4 +266,8 @@ class CCVLASharedTeleop(Teleoperator):
             self.gripper = float(np.clip(g, 0.0, schema.GRIPPER_MAX_WIDTH))
         pos, quat = s.sim.tcp_pose()
         self.operator.leash_to(pos, quat)
-        return robot.execute_shared(self.operator.pos, self.operator.quat, self.gripper, self._ctrl_cfg)
+        label = robot.execute_shared(self.operator.pos, self.operator.quat, self.gripper, self._ctrl_cfg)
+        if self.config.wrench_label == "commanded":
+            demand = robot.operator_wrench if cmd.wrench is None else cmd.wrench
+            label.update(zip(schema.WRENCH_NAMES, (float(v) for v in demand), strict=True))
+        return label

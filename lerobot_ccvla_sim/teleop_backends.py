@@ -48,7 +48,9 @@ class OperatorCommand:
 
     ``twist`` (6,): normalised (vx, vy, vz, wx, wy, wz) in [−1, 1], or None; ``pos`` (3,) m and ``quat`` (4,)
     wxyz: an absolute operator pose (scripted), or None; ``gripper``: absolute width target (m) or None;
-    ``gripper_rate`` in [−1, 1]: open (+) / close (−) at the teleop's gripper speed.
+    ``gripper_rate`` in [−1, 1]: open (+) / close (−) at the teleop's gripper speed; ``wrench`` (6,): the
+    contact wrench the operator demands (N, N·m; environment on tool, base frame) when the backend knows it
+    (scripted: the expert's F_d), else None.
     """
 
     twist: np.ndarray | None = None
@@ -56,6 +58,7 @@ class OperatorCommand:
     quat: np.ndarray | None = None
     gripper: float | None = None
     gripper_rate: float = 0.0
+    wrench: np.ndarray | None = None
 
 
 class InputBackend(ABC):
@@ -310,7 +313,9 @@ class ScriptedBackend(InputBackend):
         pos = operator_pose_for_wrench(a[:3], a[7:13], self.k_adm) if self.compensated else a[:3]
         if self.compensated and self.lead_gain > 0:
             pos = pos + self._drag_lead(session, a[:3], a[7:10])
-        return OperatorCommand(pos=pos, quat=action_rotvec_to_quat(a[3:6]), gripper=float(a[6]))
+        return OperatorCommand(
+            pos=pos, quat=action_rotvec_to_quat(a[3:6]), gripper=float(a[6]), wrench=a[7:13].copy()
+        )
 
     def _drag_lead(self, session: SimSession, target: np.ndarray, force_d: np.ndarray) -> np.ndarray:
         """What a watching operator adds to the device pose in contact: ``lead_gain`` × the tool's lag behind

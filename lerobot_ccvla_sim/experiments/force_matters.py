@@ -90,6 +90,7 @@ def demo_step(work: Path, fam_id: str, fam: Family, r: Recipe) -> Step:
             *(["--end-on-success"] if fam_id in r.end_on_success else []),
             *(["--tcp-history"] if r.tcp_history else []),
             *([f"--expert={r.experts[fam_id]}"] if fam_id in r.experts else []),
+            *(["--wrench-label=commanded"] if fam_id in r.commanded_wrench_label else []),
         ],
         out_dir=root,
         estimate_s=fam.demos * DEMO_S_PER_EPISODE[fam_id],
@@ -389,6 +390,15 @@ def main(argv: list[str] | None = None) -> int:
         "(--policy.height_augment_m, metres), so the height must come from the images; default 0 = off",
     )
     ap.add_argument(
+        "--commanded-wrench-label",
+        type=parse_families,
+        default=(),
+        metavar="FAMILIES",
+        help="these families' demonstrations record the scripted operator's demanded wrench as the label "
+        "(ccvla-generate-demos --wrench-label=commanded) instead of the measured contact wrench; "
+        "default none",
+    )
+    ap.add_argument(
         "--force-scale-augment",
         type=parse_noise_scales,  # one number >= 0 for every family, or family=value pairs
         default={},
@@ -460,6 +470,7 @@ def main(argv: list[str] | None = None) -> int:
         ema_decay=args.ema_decay,
         height_augment_m=args.height_augment,
         force_scale_augment={k: v for k, v in args.force_scale_augment.items() if v},
+        commanded_wrench_label=args.commanded_wrench_label,
     )
     work = args.work_dir.resolve()
     noise_scales, smoothing, n_action_steps, chunk_blend, replan_on_drop = sampling_with_defaults(

@@ -100,3 +100,5 @@ class Recipe:
     height_augment_m: float = 0.0  # --policy.height_augment_m of every training (m; 0: off)
     # family → --policy.force_scale_augment of its wrench-seeing variants' trainings (not in it: off)
     force_scale_augment: dict[str, float] = field(default_factory=dict)
+    # families whose demonstrations label the operator's demanded wrench (--wrench-label=commanded)
+    commanded_wrench_label: tuple[str, ...] = ()
