@@ -458,6 +458,17 @@ def test_force_matters_force_scale_augment_reaches_the_wrench_seeing_trainings_o
     assert not any(a.startswith("--policy.force_scale_augment") for cmd in off.values() for a in cmd)
 
 
+def test_force_matters_commanded_wrench_label_reaches_its_familys_demonstrations_only(tmp_path):
+    def demo_cmds(r: force_matters.Recipe) -> dict[str, list[str]]:
+        steps = force_matters.build_plan(tmp_path, ["pb", "wb"], ["ccvla"], r, 50, 1000, None)
+        return {s.name: s.cmd for s in steps if s.name.startswith("demos/")}
+
+    on = demo_cmds(force_matters.Recipe(commanded_wrench_label=("pb",)))
+    assert "--wrench-label=commanded" in on["demos/pb"] and "--wrench-label=commanded" not in on["demos/wb"]
+    off = demo_cmds(force_matters.Recipe())
+    assert not any(a.startswith("--wrench-label") for cmd in off.values() for a in cmd)
+
+
 def test_force_matters_breakthrough_guard_reaches_every_evaluation_of_its_family_and_names_the_cell(tmp_path):
     methods = list(force_matters.METHODS)
     steps = force_matters.build_plan(

@@ -252,3 +252,40 @@ def test_expert_flag_records_the_named_expert_and_refuses_a_bad_one(tmp_path, ca
     # default operator's ramp (<= 10 N/s) needs >= 0.7 s, and this nominal latch clicks at ≈ 23 N
     above_seat, above_20 = int(np.argmax(fz > 12.5)), int(np.argmax(fz > 20.0))
     assert fz.max() > 20.0 and 0 < above_20 - above_seat <= 3 and fz.max() <= FIRM_PRESS_FORCE + 1.0
+
+
+def test_commanded_wrench_label_records_the_operators_demand_on_the_same_physics(tmp_path):
+    from lerobot_ccvla_sim.generate_demos import EpisodeRecorder, GenerateConfig, validate
+    from lerobot_ccvla_sim.teleop import CCVLASharedTeleopConfig
+
+    data = {}
+    for label in ("measured", "commanded"):
+        cfg = validate(
+            GenerateConfig(task=TASK, num_episodes=1, root=tmp_path / label, repo_id=REPO, image_size=IMAGE,
+                           wrench_label=label)
+        )  # fmt: skip
+        rec = EpisodeRecorder(cfg)
+        try:
+            ds = rec.create_dataset(tmp_path / f"ds_{label}")
+            assert rec.record(ds, 0).success
+            rate = rec.teleop.backend.expert._rate
+            ds.finalize()
+        finally:
+            rec.close()
+        _, states, actions = _load(tmp_path / f"ds_{label}")
+        data[label] = (states[0], actions[0])
+    (s_meas, a_meas), (s_cmd, a_cmd) = data["measured"], data["commanded"]
+    np.testing.assert_array_equal(s_cmd, s_meas)  # the label changes what is written, not what happens
+    np.testing.assert_array_equal(a_cmd[:, :7], a_meas[:, :7])  # actual pose and gripper labels unchanged
+    fz = schema.ACTION_NAMES.index("wrench.fz")
+    cmd, meas = a_cmd[:, fz], a_meas[:, fz]
+    # the demand leads the touch: the seat commands force frames before the measured force rises
+    first_cmd, first_meas = int(np.argmax(cmd > 2.5)), int(np.argmax(meas > 2.5))
+    assert cmd[:first_cmd].max() == 0.0 and first_meas - first_cmd >= 2, (first_cmd, first_meas)
+    # the push is the operator's ramp, exactly, and the release drops the demand to zero at once
+    push = cmd[(cmd > 12.5) & (np.arange(len(cmd)) < int(np.argmax(cmd)) + 1)]
+    np.testing.assert_allclose(np.diff(push), rate / FPS, atol=1e-3)
+    peak = int(np.argmax(cmd))
+    assert cmd[peak + 1] == 0.0 and meas[peak + 1] > 2.0
+    with pytest.raises(ValueError, match="wrench_label='intent' not in"):
+        CCVLASharedTeleopConfig(wrench_label="intent")
