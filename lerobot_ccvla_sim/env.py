@@ -85,6 +85,7 @@ class CCVLASimEnv(gym.Env):
         physics_variation: str = "none",
         trace_path: str | None = None,
         breakthrough_drop_n: float | None = None,
+        seek_speed: float | None = None,
     ) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
@@ -98,7 +99,9 @@ class CCVLASimEnv(gym.Env):
             history_period_s=history_period_s,
             tcp_history=tcp_history,
             sim=SimConfig(image_size=image_size, ft_noise_std=ft_noise_std),
-            controller=VGACCConfig(mode=controller_mode, breakthrough_drop_n=breakthrough_drop_n),
+            controller=VGACCConfig(
+                mode=controller_mode, breakthrough_drop_n=breakthrough_drop_n, seek_speed=seek_speed
+            ),
             log_profiles=trace_path is not None,
         )
         self._trace_path = trace_path

@@ -68,6 +68,9 @@ class CCVLASimEnvConfig(EnvConfig):
     # VG-ACC breakthrough guard: hold the reference when a pushed contact's |F| falls this much (N) within
     # 50 ms while moving into it, until the next action (None: off)
     breakthrough_drop_n: float | None = None
+    # VG-ACC seek: a demanded force not yet felt moves the reference toward the contact at this speed (m/s)
+    # up to 8 cm past K⁻¹F_d, as a force-controlled arm's guarded move (None: off)
+    seek_speed: float | None = None
     # Hidden per-episode physics: "none" (today's conditions) or "hidden" (latch depth/force, socket offset,
     # board height/stiffness, hinge friction drawn per episode; invisible at 96²; see the README)
     physics_variation: str = "none"
@@ -93,7 +96,8 @@ class CCVLASimEnvConfig(EnvConfig):
             raise ValueError(
                 f"controller_mode must be one of {CONTROLLER_MODES}, got {self.controller_mode!r}"
             )
-        VGACCConfig(breakthrough_drop_n=self.breakthrough_drop_n)  # a bad guard force is refused here, named
+        # a bad guard force or seek speed is refused here, named by VGACCConfig's own rule
+        VGACCConfig(breakthrough_drop_n=self.breakthrough_drop_n, seek_speed=self.seek_speed)
         self._check_policy_rates()
         n_state = len(schema.state_names(self.history_len, self.tcp_history))
         img = (self.image_size, self.image_size, 3)
@@ -140,6 +144,7 @@ class CCVLASimEnvConfig(EnvConfig):
             "tcp_history": self.tcp_history,
             "controller_mode": self.controller_mode,
             "breakthrough_drop_n": self.breakthrough_drop_n,
+            "seek_speed": self.seek_speed,
             "ft_noise_std": self.ft_noise_std,
             "physics_variation": self.physics_variation,
             "metrics_path": self.metrics_path,

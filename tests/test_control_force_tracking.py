@@ -326,3 +326,58 @@ def test_the_spring_force_of_a_pose_error_is_bounded_so_a_target_deep_in_a_board
     np.testing.assert_allclose(free[:, 2], free_off[:, 2], atol=1e-4)
     with pytest.raises(ValueError, match="spring_force_max"):
         VGACCConfig(spring_force_max=0.0)
+
+
+def test_seek_moves_a_demand_that_finds_nothing_on_to_a_surface_6cm_lower_at_the_seek_speed():
+    """PB-OOD / WB-OOD: the target is 6 cm above the real surface, beyond K⁻¹F_d (20 N at K_min = 400 N/m:
+    5 cm). Without the seek the demand hangs in free air; with it the reference goes on down (never faster
+    than the guarded approach), lands and tracks the force, and the bound holds it within ft_max_excursion."""
+    fz, z_target = 20.0, 0.06
+    frozen, _ = _surface_run(VGACCConfig(), 5e4, z_target, fz, seconds=5.0)
+    assert frozen.max() == 0.0  # never touches
+    cfg = VGACCConfig(seek_speed=0.03)
+    c = VGACC(cfg)
+    c.reset(0.0, P0, Q0, 0.05)
+    c.set_chunk(_approach_and_press(z_target, fz), 0.0, 0.1)
+    z, zs, forces = float(P0[2]), [], []
+    for k in range(int(6.0 / cfg.dt)):
+        f = 5e4 * max(0.0, -z)
+        out = c.step(k * cfg.dt, np.array([0.0, 0.0, f, 0.0, 0.0, 0.0]))
+        z = float(out.pos[2])
+        zs.append(z)
+        forces.append(f)
+    forces, zs = np.array(forces), np.array(zs)
+    assert not out.protective_stop
+    touch = int(np.argmax(forces > 1.0))
+    assert touch > 0 and abs(forces[-500:].mean() - fz) / fz < 0.02  # landed, tracks the demand
+    assert forces.max() < 2.0 * fz  # the landing's impact at 3 cm/s (≈ v·√(k_e·M) = 16 N) on top of F_d
+    # on the way down the reference never outruns the guarded approach (5 cm/s)
+    speed = -np.diff(zs[:touch]) / cfg.dt
+    assert speed.max() <= 1.05 * cfg.approach_speed
+    # the bound: a demand with no surface at all stops ft_max_excursion past K⁻¹F_d
+    c.reset(0.0, P0, Q0, 0.05)
+    c.set_chunk(_approach_and_press(z_target, fz), 0.0, 0.1)
+    for k in range(int(8.0 / cfg.dt)):
+        out = c.step(k * cfg.dt, np.zeros(6))
+    k_z = out.stiffness[2]
+    assert out.pos[2] == pytest.approx(z_target - fz / k_z - cfg.ft_max_excursion, abs=0.005)
+    with pytest.raises(ValueError, match="seek_speed"):
+        VGACCConfig(seek_speed=0.1)  # faster than the guarded approach's 5 cm/s
+    with pytest.raises(ValueError, match="seek_speed"):
+        VGACCConfig(seek_speed=-0.01)
+
+
+def test_lerobot_eval_reaches_the_seek_through_env_seek_speed():
+    from lerobot_ccvla_sim.env import CCVLASimEnv
+    from lerobot_ccvla_sim.env_config import CCVLASimEnvConfig
+
+    cfg = CCVLASimEnvConfig(task="pb_ood", seek_speed=0.03)
+    assert cfg.gym_kwargs["seek_speed"] == 0.03
+    env = CCVLASimEnv(**{k: v for k, v in cfg.gym_kwargs.items() if k not in ("render_mode",)})
+    try:
+        assert env.session.config.controller.seek_speed == 0.03
+    finally:
+        env.close()
+    assert CCVLASimEnvConfig(task="pb_ood").gym_kwargs["seek_speed"] is None  # off by default
+    with pytest.raises(ValueError, match="seek_speed"):
+        CCVLASimEnvConfig(task="pb_ood", seek_speed=0.2)

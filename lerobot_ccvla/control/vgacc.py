@@ -21,6 +21,7 @@ it, along the demanded direction n::
     φ̇ = k_i · n·(F_ext,filt − F_d)          only while n·F_ext,filt > ft_contact_force (in contact)
     |φ| ≤ (nᵀ K n) · ft_max_excursion        (anti-windup: clamped, integration stops at the bound)
     φ → 0 with time constant ft_leak_s once |F_d| < f_demand_off (release)
+    φ̇ = −(nᵀ K n) · seek_speed              demanded (|F_d| ≥ f_demand_on) and not felt, if ``seek_speed``
 
 Tangential drag. While pressing, the friction drag F_t (the measured force's part ⟂ n) would make the
 reference lag the path by F_t/K in the free directions. A bounded low-pass ψ of −F_t (rate
@@ -33,7 +34,11 @@ directional law). The integral loop sees the environment through the stiff conta
 so its time constant is 1/k_i (0.1 s at the default 10 s⁻¹), well below the ≈ 90 rad/s admittance–contact
 mode. Out of contact it is frozen (no wind-up during the approach), except a pull-back (φ > 0, wound up
 by an overshoot that then lifted the tool off) leaks away with ``ft_leak_s``: frozen, it would hold the tool
-off the surface for good (K·x_offset = φ − |F_d| > 0 with nothing to integrate).
+off the surface for good (K·x_offset = φ − |F_d| > 0 with nothing to integrate). With ``seek_speed`` set, a
+demand that finds nothing (a surface lower than the pose expects by more than K⁻¹|F_d|) moves the reference
+on toward it at that speed, as a force-controlled arm's guarded move does, until the contact is felt or φ
+reaches its bound; the integral then tracks from the offset it has built, which is the steady state's
+φ = K·Δx.
 
 Protective stop response. On a trip the feed-forward drops to zero at once, the stiffness law and the force
 integral are frozen, the chunk is ignored, and the reference backs off along the contact normal (the
@@ -542,6 +547,11 @@ class VGACC:
             if f_along <= cfg.ft_contact_force:
                 if phi > 0.0:  # lost contact while pulling back: a frozen pull-back would hold it off
                     phi *= self._ft_leak
+                elif cfg.seek_speed is not None and fn >= cfg.f_demand_on:
+                    # seek: the reference advances along -n at seek_speed until the contact is felt
+                    k = self._k
+                    kn = n0 * n0 * k[0] + n1 * n1 * k[1] + n2 * n2 * k[2]
+                    phi = max(phi - cfg.dt * kn * cfg.seek_speed, -kn * cfg.ft_max_excursion)
             else:
                 k = self._k
                 lim = (n0 * n0 * k[0] + n1 * n1 * k[1] + n2 * n2 * k[2]) * cfg.ft_max_excursion

@@ -97,6 +97,9 @@ class VGACCConfig:
     ft_gain: float = 10.0  # k_i of the force integral (1/s): its time constant is 1/k_i
     ft_max_excursion: float = 0.08  # bound on the integral's pose correction φ/K along F_d (m)
     ft_contact_force: float = 1.0  # integrate only while the measured force along F_d exceeds this (N)
+    # seek: a force demanded (|F_d| >= f_demand_on) and not felt moves the reference toward the contact at
+    # this speed (m/s) through the force integral, up to ft_max_excursion past K⁻¹F_d; None: off (frozen)
+    seek_speed: float | None = None
     ft_leak_s: float = 0.05  # decay time constant (s) of the integral after the demand is released
     ft_drag_gain: float = 5.0  # 1/s: rate of the tangential drag compensation while pressing (0 = off)
     ft_drag_mu: float = 0.5  # the drag compensation is bounded by this × |F_d| (a friction coefficient)
@@ -175,6 +178,14 @@ class VGACCConfig:
         pos("contact_memory_s")
         if self.approach_speed is not None:
             pos("approach_speed")
+        if self.seek_speed is not None:
+            pos("seek_speed")
+            if self.approach_speed is not None:
+                need(
+                    self.seek_speed <= self.approach_speed,
+                    f"seek_speed={self.seek_speed} > approach_speed={self.approach_speed}: the guarded "
+                    "approach would cap the seek anyway; pick seek_speed <= approach_speed",
+                )
         if self.spring_force_max is not None:
             pos("spring_force_max")
         if self.breakthrough_drop_n is not None:
