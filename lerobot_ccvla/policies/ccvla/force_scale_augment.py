@@ -23,14 +23,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
-import torch
-from lerobot.configs import PipelineFeatureType, PolicyFeature
-from lerobot.processor import ProcessorStep, ProcessorStepRegistry, TransitionKey
-from lerobot.utils.constants import OBS_STATE
+from lerobot.processor import ProcessorStepRegistry
 
 from lerobot_ccvla import schema
+from lerobot_ccvla.policies.ccvla.sample_augment import PerSampleAugmentStep
 
 
 def check_force_scale_augment(value: Any) -> None:
@@ -58,52 +56,24 @@ def wrench_state_indices(state_names: list[str]) -> list[int]:
 
 @ProcessorStepRegistry.register(name="ccvla_force_scale_augment")
 @dataclass
-class CCVLAForceScaleAugmentProcessorStep(ProcessorStep):
+class CCVLAForceScaleAugmentProcessorStep(PerSampleAugmentStep):
     """Scale each training sample's wrenches (state, history, chunk targets) by one ``U[1 − a, 1 + a]`` draw
     (see the module docstring). A no-op when ``max_rel`` is 0 or the transition has no ``(B, T, A)`` chunk."""
 
+    STEP_NAME: ClassVar[str] = "ccvla_force_scale_augment"
+    FLAG: ClassVar[str] = "force_scale_augment"
     state_names: list[str] | None = None
     max_rel: float = 0.0
 
     def __post_init__(self) -> None:
         check_force_scale_augment(self.max_rel)
-        self._idx: torch.Tensor | None = None
-        if self.max_rel > 0:
-            if not self.state_names:
-                raise ValueError(
-                    "ccvla_force_scale_augment: force_scale_augment needs the dataset's observation.state "
-                    "names (train from a LeRobotDataset whose state has names, e.g. ccvla-generate-demos')"
-                )
-            self._idx = torch.as_tensor(wrench_state_indices(self.state_names))
+        self._setup(self.max_rel > 0, self.state_names, wrench_state_indices)
 
-    def __call__(self, transition: Any) -> Any:
-        action = transition.get(TransitionKey.ACTION)
-        obs = transition.get(TransitionKey.OBSERVATION)
-        if self._idx is None or not isinstance(action, torch.Tensor) or action.ndim != 3:
-            return transition
-        if not obs or OBS_STATE not in obs:
-            raise ValueError("ccvla_force_scale_augment: a training batch without observation.state")
-        state = torch.as_tensor(obs[OBS_STATE])
-        if state.ndim != 2 or state.shape[0] != action.shape[0]:
-            raise ValueError(
-                f"ccvla_force_scale_augment: state {tuple(state.shape)} and action {tuple(action.shape)} "
-                "must be (B, D) and (B, T, A) with the same B"
-            )
-        scale = 1.0 + (torch.rand(state.shape[0], device=state.device) * 2.0 - 1.0) * self.max_rel
-        idx = self._idx.to(state.device)
-        state = state.clone()
+    def _augment(self, state, action, u, idx):
+        scale = 1.0 + u * self.max_rel
         state[:, idx] *= scale.to(state.dtype)[:, None]
-        action = action.clone()
         action[:, :, schema.WRENCH_SLICE] *= scale.to(action.device, action.dtype)[:, None, None]
-        out = dict(transition)
-        out[TransitionKey.OBSERVATION] = {**obs, OBS_STATE: state}
-        out[TransitionKey.ACTION] = action
-        return out
+        return state, action
 
     def get_config(self) -> dict[str, Any]:
         return {"state_names": list(self.state_names or []), "max_rel": self.max_rel}
-
-    def transform_features(
-        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
-    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
-        return features

@@ -22,14 +22,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
-import torch
-from lerobot.configs import PipelineFeatureType, PolicyFeature
-from lerobot.processor import ProcessorStep, ProcessorStepRegistry, TransitionKey
-from lerobot.utils.constants import OBS_STATE
+from lerobot.processor import ProcessorStepRegistry
 
 from lerobot_ccvla import schema
+from lerobot_ccvla.policies.ccvla.sample_augment import PerSampleAugmentStep
 
 ACTION_Z = schema.ACTION_NAMES.index("tcp.z")
 
@@ -60,52 +58,25 @@ def height_indices(state_names: list[str]) -> list[int]:
 
 @ProcessorStepRegistry.register(name="ccvla_height_augment")
 @dataclass
-class CCVLAHeightAugmentProcessorStep(ProcessorStep):
+class CCVLAHeightAugmentProcessorStep(PerSampleAugmentStep):
     """Shift each training sample's absolute heights (state, TCP history, action chunk) by one ``U[−a, a]``
     draw, in metres (see the module docstring). A no-op when ``max_shift_m`` is 0 or the transition has no
     ``(B, T, A)`` action chunk."""
 
+    STEP_NAME: ClassVar[str] = "ccvla_height_augment"
+    FLAG: ClassVar[str] = "height_augment_m"
     state_names: list[str] | None = None
     max_shift_m: float = 0.0
 
     def __post_init__(self) -> None:
         check_height_augment(self.max_shift_m)
-        self._idx: torch.Tensor | None = None
-        if self.max_shift_m > 0:
-            if not self.state_names:
-                raise ValueError(
-                    "ccvla_height_augment: height_augment_m needs the dataset's observation.state names "
-                    "(train from a LeRobotDataset whose state has names, e.g. one of ccvla-generate-demos)"
-                )
-            self._idx = torch.as_tensor(height_indices(self.state_names))
+        self._setup(self.max_shift_m > 0, self.state_names, height_indices)
 
-    def __call__(self, transition: Any) -> Any:
-        action = transition.get(TransitionKey.ACTION)
-        obs = transition.get(TransitionKey.OBSERVATION)
-        if self._idx is None or not isinstance(action, torch.Tensor) or action.ndim != 3:
-            return transition
-        if not obs or OBS_STATE not in obs:
-            raise ValueError("ccvla_height_augment: a training batch without observation.state")
-        state = torch.as_tensor(obs[OBS_STATE])
-        if state.ndim != 2 or state.shape[0] != action.shape[0]:
-            raise ValueError(
-                f"ccvla_height_augment: state {tuple(state.shape)} and action {tuple(action.shape)} must be "
-                "(B, D) and (B, T, A) with the same B"
-            )
-        shift = (torch.rand(state.shape[0], device=state.device) * 2.0 - 1.0) * self.max_shift_m
-        state = state.clone()
-        state[:, self._idx.to(state.device)] += shift.to(state.dtype)[:, None]
-        action = action.clone()
+    def _augment(self, state, action, u, idx):
+        shift = u * self.max_shift_m
+        state[:, idx] += shift.to(state.dtype)[:, None]
         action[:, :, ACTION_Z] += shift.to(action.device, action.dtype)[:, None]
-        out = dict(transition)
-        out[TransitionKey.OBSERVATION] = {**obs, OBS_STATE: state}
-        out[TransitionKey.ACTION] = action
-        return out
+        return state, action
 
     def get_config(self) -> dict[str, Any]:
         return {"state_names": list(self.state_names or []), "max_shift_m": self.max_shift_m}
-
-    def transform_features(
-        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
-    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
-        return features
