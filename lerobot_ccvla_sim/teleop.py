@@ -17,6 +17,9 @@ after the tick, the commanded gripper width (so a replayed grasp squeezes like t
 **measured contact wrench** (filtered, environment on tool, N / N·m) as ``wrench.*``. Replaying it through
 VG-ACC (``lerobot-replay --robot.type=ccvla_ur5e_sim --robot.episode_index=k``) reproduces the path and the
 forces, since the wrench label is the feed-forward the policy learns to predict.
+``--teleop.wrench_label=commanded`` records the operator's demanded wrench instead (the scripted expert's F_d;
+a device's virtual-spring push K_adm (x − x_h)), which leads the touch and drops at the release (README,
+Results, stop 33).
 
 The channel: lerobot-record never calls ``send_feedback`` for this robot, so the teleop finds the robot in the
 same process (``--teleop.channel`` = ``--robot.channel``, default "default"); each tick it reads the robot's
