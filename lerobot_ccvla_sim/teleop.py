@@ -251,9 +251,7 @@ class CCVLASharedTeleop(Teleoperator):
             pos, quat = s.sim.tcp_pose()
             self.operator.reset(pos, quat)
             label = robot.execute_shared(pos, quat, self.gripper, self._ctrl_cfg)
-            if self.config.wrench_label == "commanded":  # holding between episodes: no demand
-                label.update(dict.fromkeys(schema.WRENCH_NAMES, 0.0))
-            return label
+            return self._labelled(label, np.zeros(6))  # holding between episodes: no demand
         if robot.episode_serial != self._serial:
             self._begin_episode(robot)
         cmd = self.backend.read(s)
@@ -270,7 +268,11 @@ class CCVLASharedTeleop(Teleoperator):
         pos, quat = s.sim.tcp_pose()
         self.operator.leash_to(pos, quat)
         label = robot.execute_shared(self.operator.pos, self.operator.quat, self.gripper, self._ctrl_cfg)
+        return self._labelled(label, robot.operator_wrench if cmd.wrench is None else cmd.wrench)
+
+    def _labelled(self, label: dict[str, float], demand) -> dict[str, float]:
+        """The label with ``demand`` (6,: the operator's demanded wrench) as its ``wrench.*`` when
+        ``wrench_label="commanded"``; the measured contact wrench otherwise."""
         if self.config.wrench_label == "commanded":
-            demand = robot.operator_wrench if cmd.wrench is None else cmd.wrench
             label.update(zip(schema.WRENCH_NAMES, (float(v) for v in demand), strict=True))
         return label

@@ -544,17 +544,16 @@ class VGACC:
             n0, n1, n2 = fd[0] / fn, fd[1] / fn, fd[2] / fn
             self._ft_dir = (n0, n1, n2)
             f_along = n0 * filt[0] + n1 * filt[1] + n2 * filt[2]
+            k = self._k
+            kn = n0 * n0 * k[0] + n1 * n1 * k[1] + n2 * n2 * k[2]  # stiffness along n (N/m)
+            lim = kn * cfg.ft_max_excursion
             if f_along <= cfg.ft_contact_force:
                 if phi > 0.0:  # lost contact while pulling back: a frozen pull-back would hold it off
                     phi *= self._ft_leak
                 elif cfg.seek_speed is not None and fn >= cfg.f_demand_on:
                     # seek: the reference advances along -n at seek_speed until the contact is felt
-                    k = self._k
-                    kn = n0 * n0 * k[0] + n1 * n1 * k[1] + n2 * n2 * k[2]
-                    phi = max(phi - cfg.dt * kn * cfg.seek_speed, -kn * cfg.ft_max_excursion)
+                    phi = max(phi - cfg.dt * kn * cfg.seek_speed, -lim)
             else:
-                k = self._k
-                lim = (n0 * n0 * k[0] + n1 * n1 * k[1] + n2 * n2 * k[2]) * cfg.ft_max_excursion
                 phi += cfg.dt * cfg.ft_gain * (f_along - fn)
                 phi = lim if phi > lim else (-lim if phi < -lim else phi)
                 if self._drag_rate:

@@ -280,12 +280,12 @@ class CCVLAConfig(PI0Config):
         check_ema_decay(self.ema_decay)
         check_height_augment(self.height_augment_m)
         check_force_scale_augment(self.force_scale_augment)
-        if self.force_scale_augment and not (self.state_includes_wrench or self.uses_fvlmoe):
+        if self.force_scale_augment and not self.sees_wrench:
             raise ValueError(
                 f"force_scale_augment={self.force_scale_augment:g} needs a variant that sees the wrench; "
                 f"{self.variant!r} does not (scaling only its wrench targets would be label noise)"
             )
-        if self.relative_wrench and not (self.state_includes_wrench or self.uses_fvlmoe):
+        if self.relative_wrench and not self.sees_wrench:
             raise ValueError(
                 f"relative_wrench needs a variant that sees the current wrench; {self.variant!r} does not "
                 "(its executed F_d would feed the measured force back around a force-blind policy)"
@@ -341,6 +341,11 @@ class CCVLAConfig(PI0Config):
     def state_includes_wrench(self) -> bool:
         """Whether the proprio state token sees the current wrench (False only for the no-force pi0)."""
         return VARIANTS[self.variant][3]
+
+    @property
+    def sees_wrench(self) -> bool:
+        """Whether the policy sees the current wrench at all: in its state token or through FVLMoE."""
+        return self.state_includes_wrench or self.uses_fvlmoe
 
     # ---- dataset metadata -------------------------------------------------------------------------
     def check_state_names(self, names: list[str]) -> None:
