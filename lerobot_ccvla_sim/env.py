@@ -30,7 +30,7 @@ import numpy as np
 from gymnasium import spaces
 
 from lerobot_ccvla import schema
-from lerobot_ccvla.control import VGACCConfig
+from lerobot_ccvla.control.vgacc_config import vgacc_config_with
 from lerobot_ccvla_sim.metrics_log import EpisodeMetricsLog, append_line
 from lerobot_ccvla_sim.session import SessionConfig, SimSession
 from lerobot_ccvla_sim.sim_core import SimConfig
@@ -86,6 +86,7 @@ class CCVLASimEnv(gym.Env):
         trace_path: str | None = None,
         breakthrough_drop_n: float | None = None,
         seek_speed: float | None = None,
+        vgacc: dict | None = None,
     ) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
@@ -99,8 +100,8 @@ class CCVLASimEnv(gym.Env):
             history_period_s=history_period_s,
             tcp_history=tcp_history,
             sim=SimConfig(image_size=image_size, ft_noise_std=ft_noise_std),
-            controller=VGACCConfig(
-                mode=controller_mode, breakthrough_drop_n=breakthrough_drop_n, seek_speed=seek_speed
+            controller=vgacc_config_with(
+                vgacc, mode=controller_mode, breakthrough_drop_n=breakthrough_drop_n, seek_speed=seek_speed
             ),
             log_profiles=trace_path is not None,
         )

@@ -5,13 +5,15 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
 from lerobot_ccvla import schema
-from lerobot_ccvla.control.vgacc import CONTROLLER_MODES, VGACCConfig
+from lerobot_ccvla.control.vgacc import CONTROLLER_MODES
+from lerobot_ccvla.control.vgacc_config import VGACCConfig, vgacc_config_with
 
 GYM_NAMESPACE = "lerobot_ccvla_sim"
 
@@ -71,6 +73,9 @@ class CCVLASimEnvConfig(EnvConfig):
     # VG-ACC seek: a demanded force not yet felt moves the reference toward the contact at this speed (m/s)
     # up to 8 cm past K⁻¹F_d, as a force-controlled arm's guarded move (None: off)
     seek_speed: float | None = None
+    # any other VG-ACC field (lerobot_ccvla.control.vgacc_config.VGACCConfig), e.g.
+    # '{f_demand_on: 10, f_contact_on: 45}'; unknown names and values VGACCConfig refuses are errors
+    vgacc: dict[str, Any] = field(default_factory=dict)
     # Hidden per-episode physics: "none" (today's conditions) or "hidden" (latch depth/force, socket offset,
     # board height/stiffness, hinge friction drawn per episode; invisible at 96²; see the README)
     physics_variation: str = "none"
@@ -97,7 +102,7 @@ class CCVLASimEnvConfig(EnvConfig):
                 f"controller_mode must be one of {CONTROLLER_MODES}, got {self.controller_mode!r}"
             )
         # a bad guard force or seek speed is refused here, named by VGACCConfig's own rule
-        VGACCConfig(breakthrough_drop_n=self.breakthrough_drop_n, seek_speed=self.seek_speed)
+        self.controller_config()
         self._check_policy_rates()
         n_state = len(schema.state_names(self.history_len, self.tcp_history))
         img = (self.image_size, self.image_size, 3)
@@ -114,6 +119,15 @@ class CCVLASimEnvConfig(EnvConfig):
             "agent_pos": OBS_STATE,
             **{f"pixels/{cam}": f"{OBS_IMAGES}.{cam}" for cam in schema.CAMERA_NAMES},
         }
+
+    def controller_config(self) -> VGACCConfig:
+        """The VG-ACC config this env runs: mode, guard, seek, the ``vgacc`` overrides (ValueError if bad)."""
+        return vgacc_config_with(
+            self.vgacc,
+            mode=self.controller_mode,
+            breakthrough_drop_n=self.breakthrough_drop_n,
+            seek_speed=self.seek_speed,
+        )
 
     def rate_contract(self) -> dict:
         """fps, history length and history period of this env's observations."""
@@ -145,6 +159,7 @@ class CCVLASimEnvConfig(EnvConfig):
             "controller_mode": self.controller_mode,
             "breakthrough_drop_n": self.breakthrough_drop_n,
             "seek_speed": self.seek_speed,
+            "vgacc": dict(self.vgacc),
             "ft_noise_std": self.ft_noise_std,
             "physics_variation": self.physics_variation,
             "metrics_path": self.metrics_path,

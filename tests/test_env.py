@@ -221,3 +221,34 @@ def test_trace_path_writes_each_episodes_100hz_force_profile(tmp_path):
     assert max(abs(f) for f in first["fz"]) > 10.0  # the press shows
     assert first["protective_stop"] is False
     assert len(rows[1]["fz"]) == 10
+
+
+def test_env_vgacc_overrides_reach_the_controller_through_the_cli_and_bad_ones_are_refused():
+    import draccus
+
+    from lerobot_ccvla_sim.env_config import CCVLASimEnvConfig
+
+    cfg = draccus.parse(
+        CCVLASimEnvConfig,
+        args=["--task=pb_base", "--vgacc={f_demand_on: 10, f_contact_on: 45, mass: [6, 6, 6]}"],
+    )
+    assert cfg.gym_kwargs["vgacc"] == {"f_demand_on": 10, "f_contact_on": 45, "mass": [6, 6, 6]}
+    env = _make("pb_base", **{k: v for k, v in cfg.gym_kwargs.items() if k != "render_mode"})
+    try:
+        ctl = env.unwrapped.session.config.controller
+        assert (ctl.f_demand_on, ctl.f_contact_on, ctl.mass) == (10, 45, (6, 6, 6))
+        assert ctl.f_demand_off == 2.0  # untouched fields keep their defaults
+    finally:
+        env.close()
+    assert CCVLASimEnvConfig(task="pb_base").controller_config().f_demand_on == 5.0  # none by default
+    with pytest.raises(ValueError, match=r"unknown VG-ACC field\(s\) \['f_demand'\]"):
+        CCVLASimEnvConfig(task="pb_base", vgacc={"f_demand": 10})
+    with pytest.raises(ValueError, match=r"\['mode'\] set twice"):
+        CCVLASimEnvConfig(task="pb_base", vgacc={"mode": "position"})
+    with pytest.raises(ValueError, match=r"\['seek_speed'\] set twice"):
+        CCVLASimEnvConfig(task="pb_base", seek_speed=0.03, vgacc={"seek_speed": 0.02})
+    with pytest.raises(ValueError, match="k_min"):
+        CCVLASimEnvConfig(task="pb_base", vgacc={"k_min": -1})
+    # a dedicated flag left off leaves its field to the overrides
+    seek = CCVLASimEnvConfig(task="pb_base", vgacc={"seek_speed": 0.02}).controller_config().seek_speed
+    assert seek == 0.02

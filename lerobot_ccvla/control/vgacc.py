@@ -14,31 +14,9 @@ Per :meth:`VGACC.step` (all in the base frame, SI units):
    touched one, the motion across F_d is bounded by ``slide_speed`` / ``slide_accel`` (sliding contact,
    :meth:`VGACC._contact_guards`).
 
-Force tracking (``force_tracking``). Without it the static force error at a misplaced contact target is the
-spring's pull-back K·Δx (Δx = pose error along the contact normal): 1 %/mm of the 40 N press at K_min. With
-it, along the demanded direction n::
-
-    φ̇ = k_i · n·(F_ext,filt − F_d)          only while n·F_ext,filt > ft_contact_force (in contact)
-    |φ| ≤ (nᵀ K n) · ft_max_excursion        (anti-windup: clamped, integration stops at the bound)
-    φ → 0 with time constant ft_leak_s once |F_d| < f_demand_off (release)
-    φ̇ = −(nᵀ K n) · seek_speed              demanded (|F_d| ≥ f_demand_on) and not felt, if ``seek_speed``
-
-Tangential drag. While pressing, the friction drag F_t (the measured force's part ⟂ n) would make the
-reference lag the path by F_t/K in the free directions. A bounded low-pass ψ of −F_t (rate
-``ft_drag_gain``, |ψ| ≤ ``ft_drag_mu``·|F_d|) is added to the admittance input, so the path error returns to
-zero while the contact force stays within a friction cone of the demand; it leaks away on release like φ.
-
-At steady state in contact φ = K·Δx exactly, so the force error is zero for any pose error up to
-``ft_max_excursion``, while the free directions keep the admittance's own stiffness (stiff under the
-directional law). The integral loop sees the environment through the stiff contact with unit static gain,
-so its time constant is 1/k_i (0.1 s at the default 10 s⁻¹), well below the ≈ 90 rad/s admittance–contact
-mode. Out of contact it is frozen (no wind-up during the approach), except a pull-back (φ > 0, wound up
-by an overshoot that then lifted the tool off) leaks away with ``ft_leak_s``: frozen, it would hold the tool
-off the surface for good (K·x_offset = φ − |F_d| > 0 with nothing to integrate). With ``seek_speed`` set, a
-demand that finds nothing (a surface lower than the pose expects by more than K⁻¹|F_d|) moves the reference
-on toward it at that speed, as a force-controlled arm's guarded move does, until the contact is felt or φ
-reaches its bound; the integral then tracks from the offset it has built, which is the steady state's
-φ = K·Δx.
+Force tracking (``force_tracking``): a bounded integral φ of the force error along n = F_d/|F_d|, with a
+tangential drag compensation and an optional seek toward a demanded contact not yet felt; the law, its
+bounds and why are in :mod:`.force_tracking`.
 
 Protective stop response. On a trip the feed-forward drops to zero at once, the stiffness law and the force
 integral are frozen, the chunk is ignored, and the reference backs off along the contact normal (the
@@ -84,6 +62,7 @@ from lerobot_ccvla.schema import ACTION_DIM
 
 from .admittance import Admittance
 from .breakthrough import BreakthroughDetector
+from .force_tracking import ForceIntegral
 from .rotations import _unit_quat, _vec, quat_to_action_rotvec
 from .safety import FeedForwardRamp, ProtectiveStop, ReferenceLimiter, SensorGuard, WrenchFilter
 from .stiffness import FixedStiffness, make_stiffness_law
@@ -188,10 +167,20 @@ class VGACC:
         self._zc2sqm = [2.0 * cfg.contact_damping_ratio * math.sqrt(m) for m in cfg.mass]
         self._ke_decay = math.exp(-cfg.dt * cfg.stiffness_update_every / cfg.contact_memory_s)
         self._ft_on = cfg.force_tracking_active
+        self.force_integral = ForceIntegral(
+            cfg.dt,
+            cfg.ft_gain,
+            cfg.ft_max_excursion,
+            cfg.ft_contact_force,
+            cfg.ft_leak_s,
+            cfg.ft_drag_gain,
+            cfg.ft_drag_mu,
+            cfg.f_demand_on,
+            cfg.f_demand_off,
+            cfg.seek_speed,
+        )
         self._inv_dt = 1.0 / cfg.dt
         self._tcache: tuple | None = None
-        self._ft_leak = math.exp(-cfg.dt / cfg.ft_leak_s)
-        self._drag_rate = min(1.0, cfg.dt * cfg.ft_drag_gain)
         self._approach = cfg.approach_speed
         self._slide = None if cfg.slide_speed is None else (cfg.slide_speed, cfg.slide_accel * cfg.dt)
         self._bt = (
@@ -229,9 +218,7 @@ class VGACC:
         self._ke = [0.0, 0.0, 0.0]  # estimated contact stiffness per translational axis (N/m)
         self._ke_prev = (*(float(x) for x in p), 0.0, 0.0, 0.0)
         self.admittance.set_contact_floor((0.0, 0.0, 0.0))
-        self._phi = 0.0  # force integral along _ft_dir (N)
-        self._psi = (0.0, 0.0, 0.0)  # tangential drag compensation (N)
-        self._ft_dir = (0.0, 0.0, 1.0)
+        self.force_integral.reset()
         self._backoff: list | None = None  # [distance backed off, normal, quat] once the stop tripped
         self._bt_hold = False
         if self._bt is not None:
@@ -399,7 +386,7 @@ class VGACC:
                     self._contact_damping(filt, s[8:11])
             wa = w if self.adm_filter is None else self.adm_filter.step(w)
             if self._ft_on:
-                fi = self._force_integral(fd, fn, filt)
+                fi = self.force_integral.step(fd, fn, filt, self._k)
             adm._step(
                 xd,
                 vd,
@@ -432,8 +419,7 @@ class VGACC:
         )
         self._count("breakthrough")
         self.ramp.reset()
-        self._phi = 0.0
-        self._psi = (0.0, 0.0, 0.0)
+        self.force_integral.reset()
         self._bt.reset()
         return True
 
@@ -533,50 +519,7 @@ class VGACC:
         """The low-passed measured wrench (6 floats) of the last step."""
         return self.wrench_filter.value
 
-    # -- force tracking and stop response -------------------------------------------------------
-    def _force_integral(self, fd, fn: float, filt) -> tuple[float, float, float]:
-        """Advance the bounded force integral φ along n = F_d/|F_d| (``fn`` = |F_d|, N) and the tangential
-        drag compensation ψ (module docstring); returns φ·n + ψ (N)."""
-        cfg = self.config
-        phi = self._phi
-        p0, p1, p2 = self._psi
-        if fn >= cfg.f_demand_off:
-            n0, n1, n2 = fd[0] / fn, fd[1] / fn, fd[2] / fn
-            self._ft_dir = (n0, n1, n2)
-            f_along = n0 * filt[0] + n1 * filt[1] + n2 * filt[2]
-            k = self._k
-            kn = n0 * n0 * k[0] + n1 * n1 * k[1] + n2 * n2 * k[2]  # stiffness along n (N/m)
-            lim = kn * cfg.ft_max_excursion
-            if f_along <= cfg.ft_contact_force:
-                if phi > 0.0:  # lost contact while pulling back: a frozen pull-back would hold it off
-                    phi *= self._ft_leak
-                elif cfg.seek_speed is not None and fn >= cfg.f_demand_on:
-                    # seek: the reference advances along -n at seek_speed until the contact is felt
-                    phi = max(phi - cfg.dt * kn * cfg.seek_speed, -lim)
-            else:
-                phi += cfg.dt * cfg.ft_gain * (f_along - fn)
-                phi = lim if phi > lim else (-lim if phi < -lim else phi)
-                if self._drag_rate:
-                    # tangential part of the measured force, and ψ → −F_t, bounded by μ·|F_d|
-                    t0, t1, t2 = filt[0] - f_along * n0, filt[1] - f_along * n1, filt[2] - f_along * n2
-                    r = self._drag_rate
-                    p0, p1, p2 = p0 - r * (t0 + p0), p1 - r * (t1 + p1), p2 - r * (t2 + p2)
-                    along = p0 * n0 + p1 * n1 + p2 * n2  # keep ψ in the tangent plane as n turns
-                    p0, p1, p2 = p0 - along * n0, p1 - along * n1, p2 - along * n2
-                    mag = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
-                    cap = cfg.ft_drag_mu * fn
-                    if mag > cap:
-                        c = cap / mag
-                        p0, p1, p2 = p0 * c, p1 * c, p2 * c
-        else:
-            leak = self._ft_leak
-            phi *= leak
-            p0, p1, p2 = p0 * leak, p1 * leak, p2 * leak
-            n0, n1, n2 = self._ft_dir
-        self._phi = phi
-        self._psi = (p0, p1, p2)
-        return (phi * n0 + p0, phi * n1 + p1, phi * n2 + p2)
-
+    # -- contact guards and stop response -------------------------------------------------------
     def _contact_guards(self, fd, fn: float, filt, lim) -> None:
         """Arm the reference limiter for a force-demanded step (``fn`` = |F_d| ≥ ``f_demand_on``, N), by
         whether the filtered force along n = F_d/|F_d| exceeds ``ft_contact_force``:
@@ -616,8 +559,7 @@ class VGACC:
             self._backoff = [0.0, normal, adm.quat]
             adm._hold(adm.pos, (0.0, 0.0, 0.0), adm.quat, (0.0, 0.0, 0.0))  # halt at once (braking is free)
             self.ramp.reset()
-            self._phi = 0.0
-            self._psi = (0.0, 0.0, 0.0)
+            self.force_integral.reset()
         travelled, nrm, q0 = self._backoff
         step = min(cfg.stop_backoff_speed * cfg.dt, cfg.stop_backoff_m - travelled)
         p = adm.pos

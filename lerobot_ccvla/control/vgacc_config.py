@@ -19,6 +19,30 @@ MIN_DAMPING_RATIO = 1.0  # ζ of D = 2ζ√(K·M): at least critically damped
 MAX_DAMPING_RATIO = 10.0
 
 
+def vgacc_config_with(overrides: dict | None, **base) -> VGACCConfig:
+    """A :class:`VGACCConfig` from ``base`` fields plus user ``overrides``
+    (``--env.vgacc='{f_demand_on: 10}'``).
+
+    ``overrides`` names VGACCConfig fields; a YAML list becomes the tuple the field holds. Raises
+    ``ValueError`` naming an unknown field (with the valid ones) or a field also set in ``base`` (say it
+    once: e.g. the mode is ``--env.controller_mode``); the values are checked by VGACCConfig's own rules.
+    """
+    overrides = dict(overrides or {})
+    known = {f.name for f in fields(VGACCConfig)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise ValueError(f"unknown VG-ACC field(s) {unknown}; valid: {sorted(known)}")
+    twice = sorted(k for k in overrides if k in base and base[k] is not None)
+    if twice:
+        raise ValueError(
+            f"VG-ACC field(s) {twice} set twice (by a dedicated flag and in the overrides "
+            f"{ {k: overrides[k] for k in twice} }); set each once"
+        )
+    overrides = {k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()}
+    base = {k: v for k, v in base.items() if v is not None or k not in overrides}
+    return VGACCConfig(**{**base, **overrides})
+
+
 @dataclass
 class VGACCConfig:
     """Configuration of :class:`VGACC`. Defaults follow the paper and the measured sim facts."""
