@@ -483,3 +483,25 @@ def test_force_matters_breakthrough_guard_reaches_every_evaluation_of_its_family
     assert results.base_method("ccvla-noise1-smooth7-drop4-bt8") == "ccvla"
     assert force_matters.main(["--work-dir", str(tmp_path), "--families", "pb", "--conditions", "pb_base",
                                "--eval-breakthrough", "pb=8", "--dry-run"]) == 0  # fmt: skip
+
+
+def test_force_matters_seek_reaches_every_evaluation_of_its_family_names_the_cell_and_refuses_a_fast_one(
+    tmp_path, capsys
+):
+    methods = list(force_matters.METHODS)
+    steps = force_matters.build_plan(
+        tmp_path, ["pb", "wb"], methods, force_matters.Recipe(), 50, 1000, ["pb_ood", "wb_ood"],
+        seek={"pb": 0.03},
+    )  # fmt: skip
+    evals = {s.name: s.cmd for s in steps if s.name.startswith("eval/")}
+    pb = {n: c for n, c in evals.items() if n.endswith("/pb_ood")}
+    assert len(pb) == 3 and all("--env.seek_speed=0.03" in c for c in pb.values())  # π0 too
+    assert all("-seek0.03/" in n for n in pb)
+    assert not any(a.startswith("--env.seek") for n, c in evals.items() if n.endswith("/wb_ood") for a in c)
+    assert results.base_method("ccvla-noise1-smooth7-drop4-seek0.03") == "ccvla"
+    assert results.base_method("pi0-seek0.03") == "pi0"
+    assert force_matters.main(["--work-dir", str(tmp_path), "--families", "pb", "--conditions", "pb_ood",
+                               "--eval-seek", "pb=0.03", "--dry-run"]) == 0  # fmt: skip
+    with pytest.raises(SystemExit):
+        force_matters.main(["--work-dir", str(tmp_path), "--eval-seek", "pb=0.2", "--dry-run"])
+    assert "seek_speed" in capsys.readouterr().err  # faster than the guarded approach: VG-ACC's own rule

@@ -48,6 +48,7 @@ from lerobot_ccvla_sim.experiments.force_matters_flags import (  # noqa: F401 - 
     parse_n_action_steps,
     parse_noise_scales,
     parse_replan_on_drop,
+    parse_seek,
     parse_smoothing,
 )
 from lerobot_ccvla_sim.experiments.pipeline import Step, StepFailed, console_script, describe, run_steps
@@ -196,6 +197,7 @@ def eval_step(
     chunk_blend: int | None = None,
     replan_on_drop: float | None = None,
     breakthrough: float | None = None,
+    seek: float | None = None,
 ) -> Step:
     """``lerobot-eval`` of one cell. ``noise_scale`` (None: the policy's own, π0's std 1) is passed as
     ``--policy.inference_noise_scale`` and names the cell ``<method>-noise<scale>``, ``smoothing`` (None or 0:
@@ -204,7 +206,8 @@ def eval_step(
     ``n_action_steps`` (None: the checkpoint's) as ``--policy.n_action_steps`` with ``-replan<n>``,
     ``chunk_blend`` (None or 0: off) as ``--policy.chunk_blend`` with ``-blend<m>``, ``replan_on_drop`` (None
     or 0: off) as ``--policy.replan_on_drop_n`` with ``-drop<N>``, ``breakthrough`` (None or 0: off) as
-    VG-ACC's ``--env.breakthrough_drop_n`` with ``-bt<N>``.
+    VG-ACC's ``--env.breakthrough_drop_n`` with ``-bt<N>``, ``seek`` (None or 0: off) as VG-ACC's
+    ``--env.seek_speed`` (m/s) with ``-seek<v>``.
 
     ``label`` names the cell instead; ``controller_mode`` is ``--env.controller_mode`` (None: VG-ACC's
     variable mode); ``trace`` also writes the episodes' force profiles (``--env.trace_path``, next to the
@@ -216,6 +219,7 @@ def eval_step(
         label += f"-blend{chunk_blend}" if chunk_blend else ""
         label += f"-drop{replan_on_drop:g}" if replan_on_drop else ""
         label += f"-bt{breakthrough:g}" if breakthrough else ""
+        label += f"-seek{seek:g}" if seek else ""
     out = work / "eval" / label / condition
     noise = [] if noise_scale is None else [f"--policy.inference_noise_scale={noise_scale}"]
     noise += [f"--policy.chunk_smoothing={smoothing}"] if smoothing else []
@@ -226,6 +230,7 @@ def eval_step(
     env += [f"--env.trace_path={out / 'trace.jsonl'}"] if trace else []
     env += [f"--env.episode_length={episode_length}"] if episode_length else []
     env += [f"--env.breakthrough_drop_n={breakthrough:g}"] if breakthrough else []
+    env += [f"--env.seek_speed={seek:g}"] if seek else []
     return Step(
         name=f"eval/{label}/{condition}",
         cmd=[
@@ -268,6 +273,7 @@ def build_plan(
     chunk_blend: dict[str, int] | None = None,
     replan_on_drop: dict[str, float] | None = None,
     breakthrough: dict[str, float] | None = None,
+    seek: dict[str, float] | None = None,
 ) -> list[Step]:
     """Every step of the experiment, in the order it runs (each family: demos, trainings, evaluations).
     ``noise_scales``: family id → evaluation start-noise scale (families not in it: the policy's own);
@@ -276,9 +282,11 @@ def build_plan(
     recipe's); ``chunk_blend``: family id → ``--policy.chunk_blend`` of its evaluations (not in it: off);
     ``replan_on_drop``: family id → ``--policy.replan_on_drop_n`` of the evaluations of the methods that see
     the wrench (not π0); ``breakthrough``: family id → VG-ACC's ``--env.breakthrough_drop_n`` of its
-    evaluations, every method (the controller's, not the policy's)."""
+    evaluations, every method (the controller's, not the policy's); ``seek``: family id → VG-ACC's
+    ``--env.seek_speed`` of its evaluations, every method."""
     noise_scales, smoothing, n_action_steps = noise_scales or {}, smoothing or {}, n_action_steps or {}
     chunk_blend, replan_on_drop, breakthrough = chunk_blend or {}, replan_on_drop or {}, breakthrough or {}
+    seek = seek or {}
     steps: list[Step] = []
     budget = r.stage1_steps + r.stage2_steps
     for fam_id in families:
@@ -314,6 +322,7 @@ def build_plan(
                             chunk_blend=chunk_blend.get(fam_id) or None,
                             replan_on_drop=(replan_on_drop.get(fam_id) or None) if method != "pi0" else None,
                             breakthrough=breakthrough.get(fam_id) or None,
+                            seek=seek.get(fam_id) or None,
                         )
                     )
     return steps
@@ -445,6 +454,15 @@ def main(argv: list[str] | None = None) -> int:
         "pushed contact's force falls N newtons within 50 ms while moving into it (0 = off): one force or "
         "family=N pairs; default off",
     )
+    ap.add_argument(
+        "--eval-seek",
+        type=parse_seek,
+        default=None,
+        metavar="V",
+        help="lerobot-eval --env.seek_speed (m/s) for every method: a force the policy demands and does not "
+        "feel moves VG-ACC's reference on toward the contact at V, at most 8 cm (0 = off): one speed or "
+        "family=V pairs; default off",
+    )
     ap.add_argument("--dry-run", action="store_true", help="print the plan and exit")
     ap.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     args = ap.parse_args(argv)
@@ -480,7 +498,7 @@ def main(argv: list[str] | None = None) -> int:
     check_n_action_steps(ap, n_action_steps, recipe, chunk_blend)
     steps = build_plan(
         work, args.families, args.methods, recipe, args.episodes, args.seed, args.conditions, noise_scales,
-        smoothing, n_action_steps, chunk_blend, replan_on_drop, args.eval_breakthrough,
+        smoothing, n_action_steps, chunk_blend, replan_on_drop, args.eval_breakthrough, args.eval_seek,
     )  # fmt: skip
     if args.dry_run:
         print(describe(steps))

@@ -75,6 +75,20 @@ def parse_replan_on_drop(text: str) -> dict[str, float]:
     return parse_noise_scales(text)  # the same form: numbers >= 0, one for all families or family=value pairs
 
 
+def parse_seek(text: str) -> dict[str, float]:
+    """``--eval-seek``: one speed (m/s) for all families (``0.03``) or family=speed pairs (0: off), each
+    checked by VG-ACC's own rule (no faster than its guarded approach)."""
+    from lerobot_ccvla.control.vgacc_config import VGACCConfig
+
+    out = parse_noise_scales(text)
+    for fam, v in out.items():
+        try:
+            VGACCConfig(seek_speed=v or None)
+        except ValueError as e:
+            raise argparse.ArgumentTypeError(f"{text!r}: {fam}={v:g}: {e}") from None
+    return out
+
+
 def add_replan_on_drop_flag(ap: argparse.ArgumentParser) -> None:
     """``--eval-replan-on-drop`` (family → ``--policy.replan_on_drop_n``), shared with ``reproduce``."""
     validated = ",".join(f"{k}={v:g}" for k, v in VALIDATED_REPLAN_ON_DROP.items()) or "none"

@@ -151,8 +151,9 @@ def discover(root: Path) -> list[CellResult]:
 
 def base_method(label: str) -> str:
     """``ccvla-noise0.5-smooth7`` → ``ccvla``: the method of a cell label without its sampling suffix
-    (``-noise<std>``, ``-smooth<window>``, ``-replan<n>``, ``-blend<m>``, ``-drop<N>``, ``-bt<N>``)."""
-    return re.split(r"-(?:noise|smooth|replan|blend|drop|bt)\d", label, maxsplit=1)[0]
+    (``-noise<std>``, ``-smooth<window>``, ``-replan<n>``, ``-blend<m>``, ``-drop<N>``, ``-bt<N>``,
+    ``-seek<v>``)."""
+    return re.split(r"-(?:noise|smooth|replan|blend|drop|bt|seek)\d", label, maxsplit=1)[0]
 
 
 def select(cells: list[CellResult], labels: list[str] | None, merge_sampling: bool) -> list[CellResult]:
