@@ -39,7 +39,6 @@ def vgacc_config_with(overrides: dict | None, **base) -> VGACCConfig:
             f"{ {k: overrides[k] for k in twice} }); set each once"
         )
     overrides = {k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()}
-    base = {k: v for k, v in base.items() if v is not None or k not in overrides}
     return VGACCConfig(**{**base, **overrides})
 
 
