@@ -431,6 +431,27 @@ def test_force_matters_ema_decay_reaches_every_training_and_is_off_by_default(tm
     assert not any(a.startswith("--policy.ema_decay") for cmd in off.values() for a in cmd)
 
 
+def test_force_matters_image_resolution_reaches_every_training_and_parses_as_lerobot_train_reads_it(tmp_path):
+    import draccus
+
+    from lerobot_ccvla.policies.ccvla.configuration_ccvla import CCVLAConfig
+
+    def train_cmds(r: force_matters.Recipe) -> dict[str, list[str]]:
+        methods = list(force_matters.METHODS)
+        steps = force_matters.build_plan(tmp_path, ["pi"], methods, r, 50, 1000, ["pi_base"])
+        return {s.name: s.cmd for s in steps if s.name.startswith("train/")}
+
+    on = train_cmds(force_matters.Recipe(image_resolution=96))
+    assert len(on) == 4 and all("--policy.image_resolution=[96,96]" in cmd for cmd in on.values())
+    off = train_cmds(force_matters.Recipe())
+    assert not any(a.startswith("--policy.image_resolution") for cmd in off.values() for a in cmd)
+    # the flag as lerobot-train's draccus parses it reaches the tiny preset's config
+    cfg = draccus.parse(CCVLAConfig, args=["--model_size=tiny", "--image_resolution=[96,96]", "--device=cpu"])
+    assert tuple(cfg.image_resolution) == (96, 96)
+    default = draccus.parse(CCVLAConfig, args=["--model_size=tiny", "--device=cpu"])
+    assert tuple(default.image_resolution) == (64, 64)
+
+
 def test_force_matters_height_augment_reaches_every_training_and_is_off_by_default(tmp_path):
     def train_cmds(r: force_matters.Recipe) -> dict[str, list[str]]:
         methods = list(force_matters.METHODS)

@@ -102,6 +102,7 @@ def schedule_args(steps: int, r: Recipe) -> list[str]:
     """The ``--policy.*`` flags every π0-family training shares: size, device, schedule over ``steps``."""
     return [
         f"--policy.model_size={r.model_size}",
+        *([f"--policy.image_resolution=[{px},{px}]"] if (px := r.image_resolution) else []),
         "--policy.device=cpu",
         f"--policy.optimizer_lr={r.lr}",
         f"--policy.scheduler_warmup_steps={r.warmup_steps}",
@@ -348,6 +349,14 @@ def main(argv: list[str] | None = None) -> int:
         default=d.model_size,
         help="--policy.model_size of every method",
     )
+    ap.add_argument(
+        "--image-resolution",
+        type=int,
+        default=None,
+        metavar="PX",
+        help="--policy.image_resolution=[PX,PX] of every π0-family training (the size preset's vision tower "
+        "on PX-pixel images: tiny's 8 px patches give a (PX/8)² grid); default: the preset's (tiny 64)",
+    )
     ap.add_argument("--stage1-steps", type=int, default=d.stage1_steps, help="CC-VLA stage I steps")
     ap.add_argument("--stage2-steps", type=int, default=d.stage2_steps, help="CC-VLA stage II steps")
     ap.add_argument("--lr", type=float, default=d.lr, help="peak learning rate (cosine decay to --decay-lr)")
@@ -470,6 +479,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--seed {args.seed} overlaps the demonstration seeds [0, 1000): use >= 1000")
     recipe = Recipe(
         model_size=args.model_size,
+        image_resolution=args.image_resolution,
         lr=args.lr,
         decay_lr=args.decay_lr,
         chunk_size=args.chunk_size,

@@ -76,6 +76,7 @@ class Recipe:
     """The training recipe shared by every method (CLI flags of this module)."""
 
     model_size: str = "tiny"
+    image_resolution: int | None = None  # --policy.image_resolution (square, px); None: the size preset's
     lr: float = 1e-3
     decay_lr: float = 1e-4
     warmup_steps: int = 200
