@@ -450,6 +450,8 @@ def test_force_matters_image_resolution_reaches_every_training_and_parses_as_ler
     assert tuple(cfg.image_resolution) == (96, 96)
     default = draccus.parse(CCVLAConfig, args=["--model_size=tiny", "--device=cpu"])
     assert tuple(default.image_resolution) == (64, 64)
+    with pytest.raises(SystemExit):  # argparse's error: a resolution no vision tower can patch
+        force_matters.main(["--work-dir", str(tmp_path), "--image-resolution", "0", "--dry-run"])
 
 
 def test_force_matters_height_augment_reaches_every_training_and_is_off_by_default(tmp_path):

@@ -477,6 +477,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.seed < 1000:
         ap.error(f"--seed {args.seed} overlaps the demonstration seeds [0, 1000): use >= 1000")
+    if args.image_resolution is not None and args.image_resolution < 16:
+        ap.error(f"--image-resolution {args.image_resolution} is too small: give >= 16 px or leave it out")
     recipe = Recipe(
         model_size=args.model_size,
         image_resolution=args.image_resolution,
