@@ -419,15 +419,16 @@ def test_force_matters_eval_replan_on_drop_goes_to_the_force_seeing_methods_and_
         force_matters.parse_replan_on_drop("pb=-1")
 
 
-def test_force_matters_ema_decay_reaches_every_training_and_is_off_by_default(tmp_path):
-    def train_cmds(r: force_matters.Recipe) -> dict[str, list[str]]:
-        methods = list(force_matters.METHODS)
-        steps = force_matters.build_plan(tmp_path, ["pb"], methods, r, 50, 1000, ["pb_base"])
-        return {s.name: s.cmd for s in steps if s.name.startswith("train/")}
+def _train_cmds(work: Path, r: force_matters.Recipe, fam: str, conditions: list[str]) -> dict[str, list[str]]:
+    """The ``lerobot-train`` commands of the plan of every method of ``fam``, by step name."""
+    steps = force_matters.build_plan(work, [fam], list(force_matters.METHODS), r, 50, 1000, conditions)
+    return {s.name: s.cmd for s in steps if s.name.startswith("train/")}
 
-    on = train_cmds(force_matters.Recipe(ema_decay=0.999))
+
+def test_force_matters_ema_decay_reaches_every_training_and_is_off_by_default(tmp_path):
+    on = _train_cmds(tmp_path, force_matters.Recipe(ema_decay=0.999), "pb", ["pb_base"])
     assert len(on) == 4 and all("--policy.ema_decay=0.999" in cmd for cmd in on.values())  # matched recipes
-    off = train_cmds(force_matters.Recipe())
+    off = _train_cmds(tmp_path, force_matters.Recipe(), "pb", ["pb_base"])
     assert not any(a.startswith("--policy.ema_decay") for cmd in off.values() for a in cmd)
 
 
@@ -436,14 +437,9 @@ def test_force_matters_image_resolution_reaches_every_training_and_parses_as_ler
 
     from lerobot_ccvla.policies.ccvla.configuration_ccvla import CCVLAConfig
 
-    def train_cmds(r: force_matters.Recipe) -> dict[str, list[str]]:
-        methods = list(force_matters.METHODS)
-        steps = force_matters.build_plan(tmp_path, ["pi"], methods, r, 50, 1000, ["pi_base"])
-        return {s.name: s.cmd for s in steps if s.name.startswith("train/")}
-
-    on = train_cmds(force_matters.Recipe(image_resolution=96))
+    on = _train_cmds(tmp_path, force_matters.Recipe(image_resolution=96), "pi", ["pi_base"])
     assert len(on) == 4 and all("--policy.image_resolution=[96,96]" in cmd for cmd in on.values())
-    off = train_cmds(force_matters.Recipe())
+    off = _train_cmds(tmp_path, force_matters.Recipe(), "pi", ["pi_base"])
     assert not any(a.startswith("--policy.image_resolution") for cmd in off.values() for a in cmd)
     # the flag as lerobot-train's draccus parses it reaches the tiny preset's config
     cfg = draccus.parse(CCVLAConfig, args=["--model_size=tiny", "--image_resolution=[96,96]", "--device=cpu"])
@@ -455,14 +451,10 @@ def test_force_matters_image_resolution_reaches_every_training_and_parses_as_ler
 
 
 def test_force_matters_height_augment_reaches_every_training_and_is_off_by_default(tmp_path):
-    def train_cmds(r: force_matters.Recipe) -> dict[str, list[str]]:
-        methods = list(force_matters.METHODS)
-        steps = force_matters.build_plan(tmp_path, ["pb"], methods, r, 50, 1000, ["pb_base", "pb_ood"])
-        return {s.name: s.cmd for s in steps if s.name.startswith("train/")}
-
-    on = train_cmds(force_matters.Recipe(height_augment_m=0.07))
+    conditions = ["pb_base", "pb_ood"]
+    on = _train_cmds(tmp_path, force_matters.Recipe(height_augment_m=0.07), "pb", conditions)
     assert len(on) == 4 and all("--policy.height_augment_m=0.07" in cmd for cmd in on.values())
-    off = train_cmds(force_matters.Recipe())
+    off = _train_cmds(tmp_path, force_matters.Recipe(), "pb", conditions)
     assert not any(a.startswith("--policy.height_augment_m") for cmd in off.values() for a in cmd)
 
 
