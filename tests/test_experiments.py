@@ -448,6 +448,9 @@ def test_force_matters_image_resolution_reaches_every_training_and_parses_as_ler
     assert tuple(default.image_resolution) == (64, 64)
     with pytest.raises(SystemExit):  # argparse's error: a resolution no vision tower can patch
         force_matters.main(["--work-dir", str(tmp_path), "--image-resolution", "0", "--dry-run"])
+    # the rule is the policy config's own, so lerobot-train refuses it the same way
+    with pytest.raises(ValueError, match="smaller than one 8 px patch"):
+        CCVLAConfig(model_size="tiny", image_resolution=(4, 4), device="cpu")
 
 
 def test_force_matters_height_augment_reaches_every_training_and_is_off_by_default(tmp_path):

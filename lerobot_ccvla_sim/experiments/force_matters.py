@@ -34,6 +34,7 @@ import sys
 from pathlib import Path
 
 from lerobot_ccvla.policies.ccvla.configuration_ccvla import has_history_encoder
+from lerobot_ccvla.policies.ccvla.presets import resolve_preset_inputs
 from lerobot_ccvla_sim.experiments.force_matters_flags import (  # noqa: F401 - also re-exported
     add_chunk_blend_flag,
     add_end_on_success_flag,
@@ -477,8 +478,11 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.seed < 1000:
         ap.error(f"--seed {args.seed} overlaps the demonstration seeds [0, 1000): use >= 1000")
-    if args.image_resolution is not None and args.image_resolution < 16:
-        ap.error(f"--image-resolution {args.image_resolution} is too small: give >= 16 px or leave it out")
+    if (px := args.image_resolution) is not None:
+        try:  # the policy config's own rule, before a plan of trainings starts
+            resolve_preset_inputs(args.model_size, (px, px), None)
+        except ValueError as e:
+            ap.error(f"--image-resolution {px}: {e}")
     recipe = Recipe(
         model_size=args.model_size,
         image_resolution=args.image_resolution,

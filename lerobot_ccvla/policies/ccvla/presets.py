@@ -212,7 +212,8 @@ def resolve_preset_inputs(
     model_size: str, image_resolution: tuple[int, int] | None, tokenizer_name: str | None
 ) -> tuple[tuple[int, int], str]:
     """``(image_resolution, tokenizer_name)`` of a config: ``None`` takes the size preset's default.
-    Raises ``ValueError`` for an unknown size, a non-square resolution or a Hub tokenizer on a ByT5 size."""
+    Raises ``ValueError`` for an unknown size, a non-square resolution, one smaller than a vision patch or a
+    Hub tokenizer on a ByT5 size."""
     if model_size not in PRESETS:
         raise ValueError(f"model_size must be one of {MODEL_SIZES}, got {model_size!r}")
     preset = PRESETS[model_size]
@@ -221,6 +222,12 @@ def resolve_preset_inputs(
     resolution = tuple(int(v) for v in image_resolution)
     if len(resolution) != 2 or resolution[0] != resolution[1]:
         raise ValueError(f"image_resolution must be square (H, W), got {image_resolution}")
+    if resolution[0] < preset.vision.patch_size:
+        raise ValueError(
+            f"image_resolution {resolution} is smaller than one {preset.vision.patch_size} px patch of the "
+            f"{model_size!r} vision tower: give at least {preset.vision.patch_size} (default "
+            f"{preset.default_image_size})"
+        )
     tokenizer = preset.default_tokenizer if tokenizer_name is None else tokenizer_name
     if preset.vocab_size == BYT5_VOCAB and not str(tokenizer).startswith("builtin:"):
         raise ValueError(
